@@ -1,0 +1,100 @@
+"""Adam (Kingma & Ba, with bias correction) and the Polyak (soft target) update.
+
+Both act on one flat parameter vector (see :mod:`vm3ac_ref.flat`), so each is a
+single vectorized operation over every tensor of every agent.  Both are pure:
+they return new arrays and never modify their inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vm3ac_ref._checks import check_float_array
+
+
+@dataclass(frozen=True)
+class AdamConfig:
+    """Adam hyper-parameters.
+
+    lr : float
+        Learning rate; 3e-4 from table:app1.
+    beta1, beta2, eps : float
+        Moment decay rates and the denominator constant; the Kingma & Ba (and
+        ``torch.optim.Adam``) defaults 0.9, 0.999, 1e-8 (decision D-04).
+    """
+
+    lr: float = 3e-4
+    beta1: float = 0.9
+    beta2: float = 0.999
+    eps: float = 1e-8
+
+    def __post_init__(self) -> None:
+        if not (self.lr > 0 and np.isfinite(self.lr)):
+            raise ValueError(f"AdamConfig.lr: expected a finite value > 0, got {self.lr}")
+        for name in ("beta1", "beta2"):
+            if not 0.0 <= getattr(self, name) < 1.0:
+                raise ValueError(f"AdamConfig.{name}: expected in [0, 1), got {getattr(self, name)}")
+        if not self.eps > 0:
+            raise ValueError(f"AdamConfig.eps: expected > 0, got {self.eps}")
+
+
+@dataclass(frozen=True)
+class AdamState:
+    """First and second moments ``m, v (P,)`` and the step count ``t`` (0 before any step)."""
+
+    m: np.ndarray
+    v: np.ndarray
+    t: int
+
+
+def adam_init(params: np.ndarray) -> AdamState:
+    """Zero moments of the shape and dtype of the flat ``params (P,)``, ``t = 0``."""
+    check_float_array(params, "params", ndim=1)
+    return AdamState(np.zeros_like(params), np.zeros_like(params), 0)
+
+
+def adam_step(
+    params: np.ndarray, grads: np.ndarray, state: AdamState, cfg: AdamConfig
+) -> tuple[np.ndarray, AdamState]:
+    """One Adam step (Kingma & Ba 2015, Algorithm 1) on flat vectors ``(P,)``.
+
+    ``t <- t + 1``; ``m <- beta1 m + (1 - beta1) g``; ``v <- beta2 v + (1 - beta2) g^2``;
+    ``m_hat = m / (1 - beta1^t)``; ``v_hat = v / (1 - beta2^t)``;
+    ``params <- params - lr * m_hat / (sqrt(v_hat) + eps)``.
+    This is ``torch.optim.Adam`` without weight decay or amsgrad: eps is added
+    to ``sqrt(v_hat)``, after the bias correction.
+    """
+    check_float_array(params, "params", ndim=1)
+    check_float_array(grads, "grads", ndim=1, dtype=params.dtype)
+    if grads.shape != params.shape or state.m.shape != params.shape:
+        raise ValueError(
+            f"adam_step: params {params.shape}, grads {grads.shape} and moments "
+            f"{state.m.shape} must have one shape"
+        )
+    if state.m.dtype != params.dtype:
+        raise ValueError(f"adam_step: moments are {state.m.dtype}, params are {params.dtype}")
+    t = state.t + 1
+    m = cfg.beta1 * state.m + (1.0 - cfg.beta1) * grads  # (P,)
+    v = cfg.beta2 * state.v + (1.0 - cfg.beta2) * grads * grads  # (P,)
+    m_hat = m / (1.0 - cfg.beta1**t)
+    v_hat = v / (1.0 - cfg.beta2**t)
+    new = params - cfg.lr * m_hat / (np.sqrt(v_hat) + cfg.eps)  # (P,)
+    return new.astype(params.dtype, copy=False), AdamState(m, v, t)
+
+
+def polyak_update(target: np.ndarray, source: np.ndarray, tau: float) -> np.ndarray:
+    """Soft target update ``target <- tau * source + (1 - tau) * target`` (SAC; tau = 0.005).
+
+    Shapes: ``target, source (P,)`` (any equal shapes work).  ``tau = 1``
+    copies, ``tau = 0`` keeps the target.
+    """
+    if not 0.0 <= tau <= 1.0:
+        raise ValueError(f"tau: expected in [0, 1], got {tau}")
+    if target.shape != source.shape or target.dtype != source.dtype:
+        raise ValueError(
+            f"polyak_update: target {target.shape} {target.dtype} and source "
+            f"{source.shape} {source.dtype} must match"
+        )
+    return (tau * source + (1.0 - tau) * target).astype(target.dtype, copy=False)
