@@ -1,0 +1,332 @@
+"""Configuration: one frozen dataclass per family, the paper's presets, overrides.
+
+``VM3ACConfig`` holds the algorithm (VM3-AC and its reductions, which are
+switches of one code path); ``TrainConfig`` holds the training loop.  Every
+field documents its meaning, its paper symbol and the source of its default:
+table:app1 (Appendix E, "Hyperparameters of all algorithms"), the two tables
+of Appendix E (temperature beta, dim(z)), or a decision D-xx of
+docs/decisions.md.  ``resolve_config`` builds a validated pair from an
+environment name, an algorithm name and ``field=value`` overrides.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+ALGOS = ("vm3ac", "ma-sac", "ma-ac", "i-sac", "vm3ac-z0")
+
+# Appendix E, temperature table (identical for I-SAC, MA-SAC, VM3-AC) and the
+# dim(z) table.  mw2 is in neither table (the paper ran it but reports no
+# setting): decision D-60 gives it the N = 3 values.
+PAPER_PRESETS: dict[str, dict[str, float | int]] = {
+    "mw2": {"beta": 0.05, "z_dim": 8},  # D-60
+    "mw3": {"beta": 0.05, "z_dim": 8},
+    "mw4": {"beta": 0.1, "z_dim": 8},
+    "pp2": {"beta": 0.05, "z_dim": 4},
+    "pp3": {"beta": 0.1, "z_dim": 2},
+    "pp4": {"beta": 0.05, "z_dim": 4},
+    "cn3": {"beta": 0.1, "z_dim": 8},
+}
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "algo": ALGOS,
+    "mi_coef": ("paper", "bound"),
+    "entropy_estimator": ("conditional", "nce"),
+    "actor_q": ("q1", "min"),
+    "target_update": ("per_step", "per_episode"),
+    "dtype": ("float64", "float32"),
+    "exec_z": ("zero", "shared_seed", "independent"),
+    "eval_action": ("sample", "mean"),
+}
+
+
+def _check_choices(obj) -> None:
+    for f in dataclasses.fields(obj):
+        if f.name in _CHOICES and getattr(obj, f.name) not in _CHOICES[f.name]:
+            raise ValueError(
+                f"{type(obj).__name__}.{f.name}: expected one of {_CHOICES[f.name]}, "
+                f"got {getattr(obj, f.name)!r}"
+            )
+
+
+def _check_positive(obj, names: tuple[str, ...], strict: bool = True) -> None:
+    for name in names:
+        v = getattr(obj, name)
+        if (v <= 0) if strict else (v < 0):
+            op = ">" if strict else ">="
+            raise ValueError(f"{type(obj).__name__}.{name}: expected {op} 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class VM3ACConfig:
+    """VM3-AC (Sec. 4, Appendix C) and its reductions, as switches of one code path.
+
+    Attributes
+    ----------
+    algo : str
+        ``vm3ac``; ``ma-sac`` (no log-q terms, no latent); ``ma-ac`` (MA-SAC
+        with beta = 0); ``i-sac`` (MA-SAC with decentralized critics on
+        (o_i, a_i)); ``vm3ac-z0`` (VM3-AC with dim(z) = 0, the ablation of
+        Fig. 4).  See design.md "Algorithms as configurations".
+    beta : float
+        Temperature beta (eq:obj_mmi_bound_agent); Appendix E table; 0.1 = cn3.
+    z_dim : int
+        dim(z) of the shared latent z ~ N(0, I); Appendix E table; 8 = cn3.
+    gamma : float
+        Discount gamma; 0.99, table:app1.
+    lr : float
+        Adam learning rate of every network; 3e-4, table:app1 (D-04).
+    tau : float
+        Target smoothing coefficient tau; 0.005, table:app1.
+    batch_size : int
+        Minibatch size B; 128, table:app1.
+    hidden : tuple of int
+        Hidden widths of every network; two layers of 128 ReLU units, table:app1.
+    sigma_q : float
+        Constant std sigma of q_xi (Sec. 4); not given by the paper, D-06.
+    mi_coef : str
+        Coefficient c of the log-q terms: ``paper`` = beta/N (eq:practical_value);
+        ``bound`` = beta/(N-1), the valid lower bound (erratum E1, D-61).
+    entropy_estimator : str
+        ``conditional``: log pi(a | o, z) with the generating z (L = 1, the
+        paper, notes 1.5 item 1); ``nce``: log (1/L) sum_l pi(a | o, z^l) with
+        z^1 the generating z (a lower bound for every L, D-62).
+    n_latent_samples : int
+        L of eq:monte_policy for the ``nce`` estimator; 1 = the paper.
+    actor_q : str
+        Critic in eq:loss_actor_va: ``q1`` = Q^{i,1} (the paper) or ``min``.
+    target_update : str
+        ``per_step`` = Polyak after every gradient step (SAC, D-63) or
+        ``per_episode`` (Algorithm 1's placement).
+    log_std_min, log_std_max : float
+        Range of the policy's log-std (D-05).
+    dtype : str
+        Floating type of parameters and computation; float64 for gradient
+        checks and golden traces.
+    """
+
+    algo: str = "vm3ac"
+    beta: float = 0.1
+    z_dim: int = 8
+    gamma: float = 0.99
+    lr: float = 3e-4
+    tau: float = 0.005
+    batch_size: int = 128
+    hidden: tuple[int, ...] = (128, 128)
+    sigma_q: float = 1.0
+    mi_coef: str = "paper"
+    entropy_estimator: str = "conditional"
+    n_latent_samples: int = 1
+    actor_q: str = "q1"
+    target_update: str = "per_step"
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+    dtype: str = "float64"
+
+    def __post_init__(self) -> None:
+        _check_choices(self)
+        _check_positive(self, ("lr", "sigma_q", "batch_size", "n_latent_samples"))
+        _check_positive(self, ("beta", "z_dim"), strict=False)
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"VM3ACConfig.gamma: expected in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"VM3ACConfig.tau: expected in (0, 1], got {self.tau}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"VM3ACConfig.hidden: expected positive widths, got {self.hidden}")
+        if self.log_std_min >= self.log_std_max:
+            raise ValueError("VM3ACConfig: expected log_std_min < log_std_max")
+        if self.entropy_estimator == "conditional" and self.n_latent_samples != 1:
+            raise ValueError(
+                "VM3ACConfig.n_latent_samples: the conditional estimator is L = 1; "
+                "use entropy_estimator='nce' for L > 1"
+            )
+
+    # ---- what the algorithm switches mean (design.md) ----
+    @property
+    def uses_mi(self) -> bool:
+        """Whether the log-q terms (term (b) of eq:obj_mmi_bound_agent) are present."""
+        return self.algo in ("vm3ac", "vm3ac-z0")
+
+    @property
+    def latent_dim(self) -> int:
+        """dim(z) actually used: 0 for MA-SAC, MA-AC, I-SAC and vm3ac-z0."""
+        return self.z_dim if self.algo == "vm3ac" else 0
+
+    @property
+    def temperature(self) -> float:
+        """beta actually used: 0 for MA-AC (MA-SAC without the entropy term)."""
+        return 0.0 if self.algo == "ma-ac" else self.beta
+
+    @property
+    def centralized(self) -> bool:
+        """Centralized critics on (x, a); False for I-SAC (critics on (o_i, a_i))."""
+        return self.algo != "i-sac"
+
+    def mi_coefficient(self, n_agents: int) -> float:
+        """c of notes 1.4 item 4: beta/N (paper) or beta/(N-1) (bound); 0 without MI."""
+        if not self.uses_mi:
+            return 0.0
+        if self.mi_coef == "bound":
+            if n_agents < 2:
+                raise ValueError("mi_coef='bound' needs at least 2 agents")
+            return self.beta / (n_agents - 1)
+        return self.beta / n_agents
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """The training loop of Appendix C and its evaluation (decentralized execution).
+
+    Attributes
+    ----------
+    env : str
+        Environment: a paper short name (cn3, pp2, ...) or a registered name.
+    total_steps : int
+        Environment steps to train for.
+    seed : int
+        Root seed; every generator is spawned from it (design.md, Randomness).
+    buffer_size : int
+        Replay capacity; 5e5, table:app1.
+    warmup_steps : int
+        Initial steps with uniform random actions and no updates (D-64).
+    update_every : int
+        Environment steps between blocks of gradient steps (D-64).
+    updates_per_block : int
+        Gradient steps per block; 1 per env step by default (D-64).
+    eval_every : int
+        Environment steps between evaluations.
+    eval_episodes : int
+        Episodes per evaluation.
+    exec_z : str
+        Latent at execution: ``zero`` (Algorithm 1), ``shared_seed`` (Sec. 4.2),
+        ``independent`` (per-agent seeds, a negative control) (D-65).
+    eval_action : str
+        ``sample`` (Algorithm 1) or ``mean`` (tanh of the mean).
+    checkpoint_every : int
+        Environment steps between checkpoints (0 = only at the end).
+    blas_threads : int
+        BLAS threads during training (threadpoolctl); 1 by default (design.md).
+    """
+
+    env: str = "cn3"
+    total_steps: int = 200_000
+    seed: int = 0
+    buffer_size: int = 500_000
+    warmup_steps: int = 1_000
+    update_every: int = 1
+    updates_per_block: int = 1
+    eval_every: int = 5_000
+    eval_episodes: int = 10
+    exec_z: str = "zero"
+    eval_action: str = "sample"
+    checkpoint_every: int = 10_000
+    blas_threads: int = 1
+
+    def __post_init__(self) -> None:
+        _check_choices(self)
+        _check_positive(
+            self,
+            (
+                "total_steps",
+                "buffer_size",
+                "update_every",
+                "updates_per_block",
+                "eval_every",
+                "eval_episodes",
+                "blas_threads",
+            ),
+        )
+        _check_positive(self, ("warmup_steps", "checkpoint_every", "seed"), strict=False)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A resolved run: algorithm and training configuration together."""
+
+    algo: VM3ACConfig = field(default_factory=VM3ACConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict:
+        """Plain-JSON form (tuples become lists)."""
+        return {"algo": dataclasses.asdict(self.algo), "train": dataclasses.asdict(self.train)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> RunConfig:
+        """Inverse of :meth:`to_dict`, validating every field."""
+        return cls(
+            algo=_build(VM3ACConfig, d.get("algo", {})),
+            train=_build(TrainConfig, d.get("train", {})),
+        )
+
+
+def _build(kind, values: Mapping):
+    names = {f.name for f in dataclasses.fields(kind)}
+    unknown = set(values) - names
+    if unknown:
+        raise ValueError(
+            f"{kind.__name__}: unknown field(s) {sorted(unknown)}; known {sorted(names)}"
+        )
+    hints = typing.get_type_hints(kind)
+    return kind(**{k: _coerce(kind.__name__, k, v, hints[k]) for k, v in values.items()})
+
+
+def _coerce(owner: str, name: str, value, hint):
+    """Convert ``value`` (possibly a string from ``--set``) to the field's type, or raise."""
+    try:
+        if hint is bool or hint == "bool":
+            if isinstance(value, str):
+                if value.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(value)
+                return value.lower() in ("true", "1")
+            return bool(value)
+        if hint is int:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError(value)
+            if isinstance(value, str):
+                return int(float(value)) if float(value).is_integer() else int(value)
+            return int(value)
+        if hint is float:
+            return float(value)
+        if hint is str:
+            if not isinstance(value, str):
+                raise ValueError(value)
+            return value
+        if typing.get_origin(hint) is tuple:
+            if isinstance(value, str):
+                value = [v for v in value.replace("(", "").replace(")", "").split(",") if v.strip()]
+            return tuple(int(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}.{name}: cannot read {value!r} as {hint}") from None
+    raise ValueError(f"{owner}.{name}: unsupported field type {hint}")
+
+
+def resolve_config(env: str, algo: str = "vm3ac", overrides: Mapping[str, object] | None = None):
+    """The run configuration for ``env`` and ``algo`` with ``field=value`` overrides.
+
+    A paper short name (``cn3``, ``pp2``, ...) selects beta and dim(z) of
+    Appendix E; any other environment name uses the dataclass defaults unless
+    overridden.  Override keys are field names of either dataclass (unique
+    across both) or ``algo.<field>`` / ``train.<field>``.  Unknown names,
+    wrong types and out-of-range values raise ``ValueError``.
+    """
+    algo_values: dict[str, object] = {"algo": algo, **PAPER_PRESETS.get(env, {})}
+    train_values: dict[str, object] = {"env": env}
+    algo_names = {f.name for f in dataclasses.fields(VM3ACConfig)}
+    train_names = {f.name for f in dataclasses.fields(TrainConfig)}
+    for key, value in (overrides or {}).items():
+        scope, _, name = key.rpartition(".")
+        if scope not in ("", "algo", "train"):
+            raise ValueError(f"override {key!r}: scope must be 'algo.' or 'train.'")
+        if name in algo_names and scope in ("", "algo"):
+            algo_values[name] = value
+        elif name in train_names and scope in ("", "train"):
+            train_values[name] = value
+        else:
+            raise ValueError(
+                f"override {key!r}: unknown field; algorithm fields {sorted(algo_names)}, "
+                f"training fields {sorted(train_names)}"
+            )
+    return RunConfig(_build(VM3ACConfig, algo_values), _build(TrainConfig, train_values))
