@@ -50,8 +50,12 @@ def check_shape(x: np.ndarray, name: str, expected: Sequence[int | None], letter
     if x.ndim != len(expected) or any(
         e is not None and s != e for s, e in zip(x.shape, expected, strict=True)
     ):
-        want = "(" + ", ".join(
-            f"{letter}={e}" if e is not None else letter
-            for letter, e in zip(letters, expected, strict=True)
-        ) + ")"
+        want = (
+            "("
+            + ", ".join(
+                f"{letter}={e}" if e is not None else letter
+                for letter, e in zip(letters, expected, strict=True)
+            )
+            + ")"
+        )
         raise ValueError(f"{name}: expected shape {want}, got {x.shape}")

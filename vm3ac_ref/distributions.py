@@ -44,6 +44,7 @@ def clamp_log_std(raw: np.ndarray, lo: float = LOG_STD_MIN, hi: float = LOG_STD_
     Maps the network's raw output onto ``(lo, hi)`` with a non-zero gradient
     everywhere.  Returns ``(log_std, cache)``; shapes ``(..., A)``.
     """
+    check_float_array(raw, "raw")
     if not lo < hi:
         raise ValueError(f"clamp_log_std: expected lo < hi, got lo={lo}, hi={hi}")
     t = np.tanh(raw)
@@ -129,11 +130,11 @@ def gaussian_log_q(a: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
         raise ValueError(f"gaussian_log_q: a {a.shape} and mu {mu.shape} must share (..., A)")
     if not (np.isfinite(sigma) and sigma > 0):
         raise ValueError(f"gaussian_log_q: sigma must be finite and > 0, got {sigma}")
+    sigma = float(sigma)  # a Python float never upcasts float32 (NEP 50); np.float64 would
     d = a.shape[-1]
     diff = a - mu  # (..., A)
-    return -(diff * diff).sum(axis=-1) / (2.0 * sigma**2) - 0.5 * d * np.log(
-        2.0 * np.pi * sigma**2
-    )
+    const = 0.5 * d * float(np.log(2.0 * np.pi * sigma**2))
+    return -(diff * diff).sum(axis=-1) / (2.0 * sigma**2) - const
 
 
 def gaussian_log_q_backward(
@@ -144,5 +145,5 @@ def gaussian_log_q_backward(
     ``dlog q/da = -(a - mu) / sigma^2``, ``dlog q/dmu = (a - mu) / sigma^2``.
     Shapes: ``d_out (...)``, ``a, mu (..., A)`` -> ``d_a, d_mu (..., A)``.
     """
-    g = d_out[..., None] * (a - mu) / sigma**2  # (..., A)
+    g = d_out[..., None] * (a - mu) / float(sigma) ** 2  # (..., A); float: keep the dtype
     return -g, g

@@ -34,8 +34,14 @@ def linear_forward(
     """Affine map ``y = x @ W + b`` for every agent at once.
 
     Shapes: ``x (N, B, I)``, ``W (N, I, O)``, ``b (N, 1, O)`` -> ``y (N, B, O)``.
-    The cache is ``(x, W)``.
+    The cache is ``(x, W)``.  Shapes and dtypes are checked (cheaply, no
+    finiteness scan): a 1-agent ``W`` would otherwise broadcast silently.
     """
+    check_float_array(x, "x", ndim=3, finite=False)
+    check_float_array(W, "W", ndim=3, dtype=x.dtype, finite=False)
+    check_float_array(b, "b", ndim=3, dtype=x.dtype, finite=False)
+    check_shape(W, "W", (x.shape[0], x.shape[2], None), "NIO")
+    check_shape(b, "b", (x.shape[0], 1, W.shape[2]), "N1O")
     y = np.matmul(x, W) + b  # (N, B, O)
     return y, (x, W)
 
@@ -141,6 +147,8 @@ def mlp_init(
         raise ValueError(f"rng: expected numpy.random.Generator, got {type(rng).__name__}")
     if n_agents < 1:
         raise ValueError(f"n_agents: expected >= 1, got {n_agents}")
+    if np.dtype(dtype) not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise ValueError(f"dtype: expected float32 or float64, got {np.dtype(dtype)}")
     params = {}
     for name, shape in spec.param_shapes(n_agents).items():
         bound = 1.0 / np.sqrt(spec.widths[int(name[1:])])  # fan_in of layer k
@@ -156,7 +164,8 @@ def _check_mlp_inputs(params: Mapping[str, np.ndarray], x: np.ndarray, n_layers:
         check_float_array(W, f"W{k}", ndim=3, dtype=x.dtype)
         check_float_array(b, f"b{k}", ndim=3, dtype=x.dtype)
         check_shape(b, f"b{k}", (n_agents, 1, W.shape[2]), "N1O")
-        check_shape(W, f"W{k}", (n_agents, None, None), "NIO")
+        in_width = params[f"W{k - 1}"].shape[2] if k else None  # previous layer's output
+        check_shape(W, f"W{k}", (n_agents, in_width, None), "NIO")
     check_shape(x, "x", (n_agents, None, params["W0"].shape[1]), "NBI")
 
 

@@ -35,8 +35,10 @@ class AdamConfig:
             raise ValueError(f"AdamConfig.lr: expected a finite value > 0, got {self.lr}")
         for name in ("beta1", "beta2"):
             if not 0.0 <= getattr(self, name) < 1.0:
-                raise ValueError(f"AdamConfig.{name}: expected in [0, 1), got {getattr(self, name)}")
-        if not self.eps > 0:
+                raise ValueError(
+                    f"AdamConfig.{name}: expected in [0, 1), got {getattr(self, name)}"
+                )
+        if not (self.eps > 0 and np.isfinite(self.eps)):
             raise ValueError(f"AdamConfig.eps: expected > 0, got {self.eps}")
 
 
@@ -68,12 +70,16 @@ def adam_step(
     """
     check_float_array(params, "params", ndim=1)
     check_float_array(grads, "grads", ndim=1, dtype=params.dtype)
-    if grads.shape != params.shape or state.m.shape != params.shape:
+    if (
+        grads.shape != params.shape
+        or state.m.shape != params.shape
+        or state.v.shape != params.shape
+    ):
         raise ValueError(
             f"adam_step: params {params.shape}, grads {grads.shape} and moments "
             f"{state.m.shape} must have one shape"
         )
-    if state.m.dtype != params.dtype:
+    if state.m.dtype != params.dtype or state.v.dtype != params.dtype:
         raise ValueError(f"adam_step: moments are {state.m.dtype}, params are {params.dtype}")
     t = state.t + 1
     m = cfg.beta1 * state.m + (1.0 - cfg.beta1) * grads  # (P,)
