@@ -1,0 +1,164 @@
+"""Update steps per second of VM3-AC, and the fraction of this machine's matmul rate they reach.
+
+For each environment (dims from ``vm3ac_ref.envs.registry.make_array_env``,
+else the constants below) and dtype, at batch B = 128 with the paper's
+networks (two hidden layers of 128, Appendix E), with ONE BLAS thread
+(``threadpoolctl.threadpool_limits(1)``, design.md):
+
+* ``updates/s``: median over ``--repeats`` timed calls of ``update.update_step``;
+* ``MFLOP``: the step's matrix-product FLOPs, counted exactly by wrapping
+  ``np.matmul`` during one step (``2 m k n`` per product, batch included;
+  the elementwise work is not counted);
+* ``ref GFLOP/s``: the median rate of batched ``(N, 128, 128) @ (N, 128, 128)``
+  products of the same dtype, timed in the same run, interleaved with the steps;
+* ``fraction`` = (MFLOP / step time) / ref rate -- the share of the machine's
+  matmul rate the whole step achieves;
+* ``replay``: the same products replayed alone on contiguous operands, i.e. the
+  best the step could do if everything but the products were free;
+  ``adam``: the two Adam steps alone.  Together they say what limits it.
+
+    python benchmarks/update.py [--envs cn3 mw3] [--repeats 40] [--batch 128] [--mallopt]
+
+``--mallopt`` (glibc only) stops the allocator from returning freed memory to
+the OS, so fresh arrays do not page-fault; it shows how much of the step is
+allocation cost.  The target of issue 5 is a fraction >= 0.6 for cn3 float32.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import statistics
+import time
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from vm3ac_ref.config import resolve_config
+from vm3ac_ref.networks import Batch, Dims
+from vm3ac_ref.optim import AdamConfig, adam_step
+from vm3ac_ref.update import compute_gradients, init_state, sample_noise, update_step
+
+#: Fallback (N, O, A, X) when the environments cannot be built: cn3 = our
+#: cooperative navigation with 3 agents and 3 landmarks (x = its state),
+#: mw3 = pettingzoo sisl multiwalker with 3 walkers (x = all observations).
+FALLBACK_DIMS = {"cn3": (3, 14, 2, 18), "mw3": (3, 31, 4, 93)}
+TARGET_FRACTION = 0.6  # issue 5: cn3, float32, B = 128
+REF_SIZE = 128  # the (N, 128, 128) reference product
+
+
+def env_dims(name: str) -> tuple[Dims, str]:
+    """Dims of ``name`` and where they came from."""
+    try:
+        from vm3ac_ref.envs.registry import make_array_env
+
+        env = make_array_env(name)
+        return Dims(env.n_agents, env.obs_dim, env.act_dim, env.x_dim), "registry"
+    except Exception as error:  # the benchmark still runs without the environments
+        return Dims(*FALLBACK_DIMS[name]), f"constants ({type(error).__name__})"
+
+
+def random_batch(rng: np.random.Generator, dims: Dims, batch: int, dtype: str) -> Batch:
+    """A minibatch of standard-normal data with actions in (-1, 1) and no terminals."""
+    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
+
+    def draw(*shape):
+        return rng.standard_normal(shape).astype(dtype)
+
+    acts = rng.uniform(-0.99, 0.99, (N, batch, A)).astype(dtype)
+    return Batch(draw(batch, X), draw(N, batch, O), acts, draw(N, batch), draw(batch, X),
+                 draw(N, batch, O), np.zeros(batch, dtype))  # fmt: skip
+
+
+def matmul_record(step) -> list[tuple[tuple, tuple, int]]:
+    """Run ``step()`` once with ``np.matmul`` wrapped; return (shape a, shape b, FLOPs) per product."""
+    record, original = [], np.matmul
+
+    def counting(a, b, *args, **kwargs):
+        out = original(a, b, *args, **kwargs)
+        record.append((a.shape, b.shape, 2 * out.size * a.shape[-1]))
+        return out
+
+    np.matmul = counting
+    try:
+        step()
+    finally:
+        np.matmul = original
+    return record
+
+
+def median_seconds(fn, repeats: int) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` calls."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
+    """Every number of one benchmark row (see the module docstring)."""
+    dims, source = env_dims(name)
+    cfg = resolve_config(name, "vm3ac", {"dtype": dtype, "batch_size": batch}).algo
+    rng = np.random.default_rng(0)
+    state = init_state(rng, dims, cfg)
+    data, noise = random_batch(rng, dims, batch, dtype), sample_noise(rng, batch, dims, cfg)
+    record = matmul_record(lambda: update_step(state, data, noise, cfg, dims))
+    flops = sum(r[2] for r in record)
+    operands = [(np.ones(a, dtype), np.ones(b, dtype)) for a, b, _ in record]
+    grads, _ = compute_gradients(state, data, noise, cfg, dims)
+    ref_a = rng.standard_normal((dims.n_agents, REF_SIZE, REF_SIZE)).astype(dtype)
+    ref_flops = 2 * dims.n_agents * REF_SIZE**3
+    steps, refs = [], []
+    for _ in range(repeats):  # interleaved, so both see the same machine load
+        steps.append(median_seconds(lambda: update_step(state, data, noise, cfg, dims), 1))
+        refs.append(median_seconds(lambda: np.matmul(ref_a, ref_a), 5))
+    t_step, t_ref = statistics.median(steps), statistics.median(refs)
+    t_replay = median_seconds(lambda: [np.matmul(a, b) for a, b in operands], repeats)
+    adam_cfg = AdamConfig(lr=cfg.lr)
+    t_adam = median_seconds(
+        lambda: [adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg) for k in grads],
+        repeats,
+    )
+    ref_rate = ref_flops / t_ref
+    return {"env": name, "dtype": dtype, "dims": dims, "source": source, "ups": 1.0 / t_step,
+            "ms": 1e3 * t_step, "mflop": flops / 1e6, "ref": ref_rate / 1e9,
+            "fraction": flops / t_step / ref_rate, "replay_ms": 1e3 * t_replay,
+            "adam_ms": 1e3 * t_adam, "n_products": len(record)}  # fmt: skip
+
+
+def use_mallopt() -> None:
+    """glibc: keep freed memory in the process (no trimming, no mmap for big arrays)."""
+    libc = ctypes.CDLL("libc.so.6")
+    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3  # malloc.h
+    for option, value in ((m_trim_threshold, 2**30), (m_top_pad, 2**26), (m_mmap_threshold, 2**30)):
+        if libc.mallopt(option, value) != 1:
+            raise OSError(f"mallopt({option}) failed")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", nargs="+", default=["cn3", "mw3"], choices=sorted(FALLBACK_DIMS))
+    parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
+    parser.add_argument("--batch", type=int, default=128)
+    parser.add_argument("--repeats", type=int, default=40)
+    parser.add_argument("--mallopt", action="store_true", help="glibc: no trimming (see docstring)")
+    args = parser.parse_args(argv)
+    if args.mallopt:
+        use_mallopt()
+    header = f"{'env':5} {'dtype':8} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} {'ref GF/s':>8} "
+    print(header + f"{'fraction':>8} {'replay ms':>9} {'adam ms':>7}  dims (N, O, A, X)")
+    with threadpool_limits(1):
+        for name in args.envs:
+            for dtype in args.dtypes:
+                r = measure(name, dtype, args.batch, args.repeats)
+                d = r["dims"]
+                print(f"{r['env']:5} {r['dtype']:8} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
+                      f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f}  "
+                      f"({d.n_agents}, {d.obs_dim}, {d.act_dim}, {d.x_dim}) from {r['source']}")  # fmt: skip
+    print(f"target: fraction >= {TARGET_FRACTION} for cn3 float32 at batch 128 (issue 5)")
+
+
+if __name__ == "__main__":
+    main()

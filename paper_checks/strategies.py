@@ -1,0 +1,83 @@
+"""Shared Hypothesis strategies: random finite Markov games with a policy, q and an objective.
+
+The ranges are those of notes Sec. 3.3: ``S`` in [1, 4], ``N`` in [2, 3],
+action counts in [1, 3], ``|Z|`` in [1, 3], ``gamma`` in [0, 0.99], ``beta`` in
+[0, 3], Dirichlet transitions with concentration down to 0.3 (peaky),
+rewards ``N(0, 1) * scale``, shared or per-agent, random policies and ``q``
+with a floor of 1e-6, and every entropy / MI-coefficient convention.
+Hypothesis draws the sizes, conventions and a seed; the arrays come from
+``numpy.random.default_rng(seed)``, so a failing example shrinks on sizes and
+reproduces bitwise from its seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from hypothesis import strategies as st
+
+from tabular.evaluation import ENTROPY_MODES, MI_COEFS, Objective
+from tabular.games import MarkovGame, random_game
+from tabular.information import VariationalQ, random_q
+from tabular.policies import LatentPolicy, random_policy
+
+# Full support for the random policies and q (notes 3.3): keeps log q bounded (E6).
+PROBABILITY_FLOOR = 1e-6
+MAX_GAMMA = 0.99
+MAX_BETA = 3.0
+MIN_CONCENTRATION = 0.3
+MAX_CONCENTRATION = 3.0
+MAX_REWARD_SCALE = 10.0
+
+
+@dataclass(frozen=True, eq=False)
+class Instance:
+    """One random instance: a game, a joint policy, variational tables and an objective."""
+
+    game: MarkovGame
+    policy: LatentPolicy
+    q: VariationalQ
+    objective: Objective
+    seed: int
+
+    @property
+    def rng(self) -> np.random.Generator:
+        """A fresh generator for test-side draws (seeded apart from the instance's own)."""
+        return np.random.default_rng([self.seed, 1])
+
+
+@st.composite
+def instances(
+    draw,
+    max_states: int = 4,
+    n_agents: tuple[int, int] = (2, 3),
+    max_actions: int = 3,
+    max_latents: int = 3,
+    entropies: tuple[str, ...] = ENTROPY_MODES,
+    mi_coefs: tuple[str, ...] = MI_COEFS,
+    min_beta: float = 0.0,
+    shared_reward: bool | None = None,
+) -> Instance:
+    """Draw an :class:`Instance` in the ranges of notes Sec. 3.3 (narrowed by the arguments)."""
+    n_s = draw(st.integers(1, max_states))
+    n = draw(st.integers(*n_agents))
+    n_actions = tuple(draw(st.lists(st.integers(1, max_actions), min_size=n, max_size=n)))
+    n_z = draw(st.integers(1, max_latents))
+    gamma = draw(st.floats(0.0, MAX_GAMMA))
+    beta = draw(st.floats(min_beta, MAX_BETA))
+    concentration = draw(st.floats(MIN_CONCENTRATION, MAX_CONCENTRATION))
+    scale = draw(st.floats(0.1, MAX_REWARD_SCALE))
+    shared = draw(st.booleans()) if shared_reward is None else shared_reward
+    objective = Objective(beta, draw(st.sampled_from(entropies)), draw(st.sampled_from(mi_coefs)))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    game = random_game(rng, n_s, n_actions, gamma, concentration, scale, shared)
+    policy = random_policy(rng, n_s, n_actions, n_z, concentration, PROBABILITY_FLOOR)
+    q = random_q(rng, n_s, n_actions, concentration, PROBABILITY_FLOOR)
+    return Instance(game, policy, q, objective, seed)
+
+
+def q_scale(q_values: np.ndarray) -> float:
+    """The scale ``1 + ||Q||_inf`` that relative tolerances multiply (notes 3.3)."""
+    return 1.0 + float(np.max(np.abs(q_values)))

@@ -1,0 +1,169 @@
+"""Sec. 3.3: "maximizing term (a) ... is maximum entropy RL" -- with temperature beta/N, not beta.
+
+Term (a) of eq:obj_mmi_bound_agent reads ``r + beta H(pi^i)``, but term (b)
+also depends on ``pi^i``.  Without a latent (|Z| = 1) the optimal q is the
+product of marginals, ``q*(a^j | a^i) = pi^j(a^j)``, ``q*(a^i | a^j) = pi^i(a^i)``, so
+``max_q F_s = E[Qbar_i] + beta H_i - (beta/N) sum_{j != i} (H_i + H_j)`` and the
+joint ``(pi^i, q)`` step of eq:policy_improvement is ``softmax(Qbar_i / (beta/N))``:
+the net own-entropy temperature is ``beta/N = alpha`` (notes 1.1, 3.4, E1).
+With the stop-gradient of the practical actor (term (a) of eq:qxiiij held
+constant) it is ``softmax(Qbar_i / beta)``: MA-SAC(beta).  In single-state games
+VM3 iteration with |Z| = 1 therefore follows MA-SAC(beta/N) step by step.
+
+Code under test: ``tabular.improvement.improve_agent`` (closed-form and
+alternating solvers), ``tabular.iteration.modified_policy_iteration``.
+Oracle: ``scipy.optimize.minimize`` (BFGS) on softmax logits of ``pi^i`` and
+of every q table entering ``F_s``, with ``F_s`` written out in the test.
+"""
+
+from __future__ import annotations
+
+import string
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import optimize, special
+
+from paper_checks import _oracles as orc
+from tabular.evaluation import Objective, evaluate_state_values
+from tabular.games import MarkovGame
+from tabular.improvement import improve_agent
+from tabular.information import exact_q
+from tabular.iteration import modified_policy_iteration
+from tabular.policies import LatentPolicy
+
+# BFGS (gtol 1e-9) on smooth logits: the maximiser's probabilities agree to ~1e-6.
+TOL_OPTIMUM = 1e-5
+# Closed forms and exact iteration in float64: rounding only.
+TOL_EXACT = 1e-10
+# The temperature-beta reading must miss the optimum by more than this in F_s.
+MIN_VALUE_GAP = 1e-6
+N_RESTARTS = 3
+N_EXAMPLES = 15
+
+agents = st.integers(min_value=2, max_value=3)
+actions = st.integers(min_value=2, max_value=3)
+betas = st.floats(min_value=0.2, max_value=3.0)
+seeds = st.integers(min_value=0, max_value=2**32 - 1)
+
+
+def _instance(n, n_a, seed):
+    """A one-state game with random shared reward, random |Z| = 1 policies and agent i."""
+    rng = np.random.default_rng(seed)
+    k = n_a**n
+    game = MarkovGame(np.ones((1, k, 1)), rng.normal(size=(1, k)), (n_a,) * n, 0.5)
+    tables = tuple(orc.dirichlet_rows(rng, 1, n_a, 1.0)[None] for _ in range(n))  # (1, 1, A)
+    return game, LatentPolicy(tables, np.ones(1)), int(rng.integers(n))
+
+
+def _q_bar(game, policy, i, q_i):
+    """``Qbar_i(a^i) = sum_{a^-i} prod_{k != i} pi^k(a^k) Q_i(a)`` by one einsum; ``(A_i,)``."""
+    n = game.n_agents
+    letters = string.ascii_lowercase[:n]
+    others = [policy.tables[k][0, 0] for k in range(n) if k != i]
+    spec = letters + "," + ",".join(c for k, c in enumerate(letters) if k != i) + "->" + letters[i]
+    return np.einsum(spec, q_i[0].reshape(game.n_actions), *others)
+
+
+def _oracle_argmax(q_bar, partners, beta, c, rng, term_a=True):
+    """argmax over (pi^i, q) of E Qbar + beta H(pi^i) + c sum_j E[log q(j|i) + log q(i|j)] (BFGS).
+
+    ``partners``: the fixed marginals ``pi^j (A_j,)``.  With ``term_a=False`` the
+    ``log q(i|j)`` tables are held at their exact values and not optimised.
+    Returns the best ``pi^i`` over the restarts and its objective value.
+    """
+    n_i, sizes = q_bar.shape[0], [p.shape[0] for p in partners]
+    n_params = n_i + sum(2 * n_i * m for m in sizes)
+
+    def neg_f(theta):
+        log_pi = special.log_softmax(theta[:n_i])  # (A_i,)
+        pi, off, f = np.exp(log_pi), n_i, 0.0
+        for p_j, m in zip(partners, sizes, strict=True):
+            log_qb = special.log_softmax(theta[off : off + n_i * m].reshape(n_i, m), axis=1)
+            log_qa = special.log_softmax(theta[off + n_i * m : off + 2 * n_i * m].reshape(m, n_i), 1)
+            log_qa = log_qa if term_a else np.broadcast_to(log_pi, (m, n_i))  # exact q(i|j)
+            joint = np.outer(pi, p_j)  # (A_i, A_j)
+            f += c * (np.sum(joint * log_qb) + np.sum(joint.T * log_qa))
+            off += 2 * n_i * m
+        return -(pi @ q_bar - beta * pi @ log_pi + f)
+
+    best = min(
+        (
+            optimize.minimize(neg_f, rng.normal(size=n_params), method="BFGS", options={"gtol": 1e-9})
+            for _ in range(N_RESTARTS)
+        ),
+        key=lambda res: res.fun,
+    )
+    return special.softmax(best.x[:n_i]), -best.fun
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(agents, actions, betas, seeds)
+def test_joint_pi_q_step_without_latent_is_softmax_at_temperature_beta_over_n(n, n_a, beta, seed):
+    """|Z| = 1, paper coefficient beta/N: improve_agent == BFGS argmax == softmax(Qbar / (beta/N))."""
+    game, policy, i = _instance(n, n_a, seed)
+    objective = Objective(beta)
+    _, q_values = evaluate_state_values(game, policy, exact_q(policy), objective)  # (N, 1, K)
+    new_policy, _ = improve_agent(game, policy, exact_q(policy), i, q_values[i], objective)
+    q_bar = _q_bar(game, policy, i, q_values[i])  # (A_i,)
+    partners = [policy.tables[j][0, 0] for j in range(n) if j != i]
+    pi_oracle, _ = _oracle_argmax(q_bar, partners, beta, beta / n, np.random.default_rng(seed))
+    np.testing.assert_allclose(new_policy.tables[i][0, 0], pi_oracle, atol=TOL_OPTIMUM)
+    np.testing.assert_allclose(
+        new_policy.tables[i][0, 0], special.softmax(q_bar / (beta / n)), atol=TOL_EXACT
+    )
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(agents, actions, betas, seeds)
+def test_temperature_beta_reading_is_not_the_optimum(n, n_a, beta, seed):
+    """softmax(Qbar / beta) (the 'max-ent with temperature beta' reading) scores strictly lower."""
+    game, policy, i = _instance(n, n_a, seed)
+    _, q_values = evaluate_state_values(game, policy, exact_q(policy), Objective(beta))
+    q_bar = _q_bar(game, policy, i, q_values[i])  # (A_i,)
+
+    def profile(pi):  # max over q at |Z| = 1: E Qbar + beta H_i - (beta/N) sum_j (H_i + H_j)
+        h_i = orc.entropy(pi)
+        h_others = sum(orc.entropy(policy.tables[j][0, 0]) for j in range(n) if j != i)
+        return pi @ q_bar + beta * h_i - beta / n * ((n - 1) * h_i + h_others)
+
+    partners = [policy.tables[j][0, 0] for j in range(n) if j != i]
+    _, f_star = _oracle_argmax(q_bar, partners, beta, beta / n, np.random.default_rng(seed))
+    assert abs(profile(special.softmax(q_bar / (beta / n))) - f_star) <= TOL_OPTIMUM
+    if np.ptp(q_bar) > 1e-3:
+        assert profile(special.softmax(q_bar / beta)) < f_star - MIN_VALUE_GAP
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(agents, actions, betas, seeds)
+def test_stop_grad_step_without_latent_is_ma_sac_at_temperature_beta(n, n_a, beta, seed):
+    """Stop-gradient on term (a), |Z| = 1: the pi-step at the exact q is softmax(Qbar / beta)."""
+    game, policy, i = _instance(n, n_a, seed)
+    objective = Objective(beta)
+    _, q_values = evaluate_state_values(game, policy, exact_q(policy), objective)
+    new_policy, _ = improve_agent(
+        game, policy, exact_q(policy), i, q_values[i], objective, stop_grad_a=True
+    )
+    q_bar = _q_bar(game, policy, i, q_values[i])  # (A_i,)
+    partners = [policy.tables[j][0, 0] for j in range(n) if j != i]
+    pi_oracle, _ = _oracle_argmax(
+        q_bar, partners, beta, beta / n, np.random.default_rng(seed), term_a=False
+    )
+    np.testing.assert_allclose(new_policy.tables[i][0, 0], pi_oracle, atol=TOL_OPTIMUM)
+    np.testing.assert_allclose(new_policy.tables[i][0, 0], special.softmax(q_bar / beta), atol=1e-8)
+
+
+@settings(max_examples=10)
+@given(agents, actions, betas, seeds)
+def test_vm3_iteration_without_latent_follows_ma_sac_at_beta_over_n(n, n_a, beta, seed):
+    """Single-state game, |Z| = 1: VM3(beta) and MA-SAC(beta/N) iterations give equal policies."""
+    game, policy, _ = _instance(n, n_a, seed)
+    vm3 = modified_policy_iteration(game, policy, exact_q(policy), Objective(beta), max_sweeps=5)
+    masac = modified_policy_iteration(
+        game, policy, exact_q(policy), Objective(beta / n, mi_coef="none"), max_sweeps=5
+    )
+    assert len(vm3.policies) == len(masac.policies)
+    for p_vm3, p_masac in zip(vm3.policies, masac.policies, strict=True):
+        for t_vm3, t_masac in zip(p_vm3.tables, p_masac.tables, strict=True):
+            np.testing.assert_allclose(t_vm3, t_masac, rtol=0.0, atol=TOL_EXACT)

@@ -1,0 +1,132 @@
+"""Modified policy iteration (Sec. 3.3, end): exact evaluation and improvement, agents in turn.
+
+One *sweep* updates agents ``0, 1, ..., N-1`` in order; each *step* evaluates
+the current ``(pi, q)`` exactly (state-value solve) and improves one agent
+with :func:`tabular.improvement.improve_agent`.  After every step the history
+records every agent's ``V_i`` (its own objective eq:obj_mmi_bound_agent), the
+global objective ``J_hat`` of eq:obj_mmi_bound and the policy.  Lemma 2 says
+the updated agent's own ``Q_i`` does not drop at its step; nothing is claimed
+for the other agents or for ``J_hat`` in a Markov game (notes 3.6, erratum E7).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tabular.evaluation import (
+    Objective,
+    check_evaluation_inputs,
+    evaluate_global_objective,
+    evaluate_state_values,
+)
+from tabular.games import MarkovGame
+from tabular.improvement import DEFAULT_BA_SWEEPS, DEFAULT_ROUNDS, improve_agent
+from tabular.information import VariationalQ
+from tabular.policies import LatentPolicy, policy_distance
+
+# Stop when no policy entry moved by more than this over a full sweep: the
+# closed-form and alternating steps are exact to ~1e-15 per entry (D-28).
+DEFAULT_TOL = 1e-10
+DEFAULT_MAX_SWEEPS = 200
+
+
+@dataclass(frozen=True, eq=False)
+class IterationHistory:
+    """Everything recorded by :func:`modified_policy_iteration` (``T`` = number of steps).
+
+    Attributes
+    ----------
+    agents : ndarray (T,) of int
+        The agent improved at step ``t = 1..T`` (entry ``t - 1``).
+    sweeps : ndarray (T,) of int
+        The sweep (0-based) that step belongs to.
+    values : ndarray (T + 1, N, S)
+        ``V_i(s)`` of every agent after each step (row 0: the start).
+    objective : ndarray (T + 1, S)
+        ``J_hat(s)`` of eq:obj_mmi_bound after each step.
+    policies, qs : tuple of length T + 1
+        The policies and variational tables after each step.
+    converged : bool
+        True if the last full sweep moved no policy entry by more than ``tol``.
+    """
+
+    agents: np.ndarray
+    sweeps: np.ndarray
+    values: np.ndarray
+    objective: np.ndarray
+    policies: tuple[LatentPolicy, ...]
+    qs: tuple[VariationalQ, ...]
+    converged: bool
+
+    @property
+    def n_sweeps(self) -> int:
+        """Number of sweeps run."""
+        return 0 if self.sweeps.size == 0 else int(self.sweeps[-1]) + 1
+
+
+def modified_policy_iteration(
+    game: MarkovGame,
+    policy: LatentPolicy,
+    q: VariationalQ,
+    objective: Objective,
+    *,
+    stop_grad_a: bool = False,
+    tol: float = DEFAULT_TOL,
+    max_sweeps: int = DEFAULT_MAX_SWEEPS,
+    n_rounds: int = DEFAULT_ROUNDS,
+    n_ba_sweeps: int = DEFAULT_BA_SWEEPS,
+    solver: str = "auto",
+) -> IterationHistory:
+    """Modified policy iteration (Sec. 3.3): sweeps of per-agent exact improvement.
+
+    Runs until a full sweep changes no policy entry by more than ``tol`` or
+    ``max_sweeps`` sweeps are done (D-28).  Improvement options are passed to
+    :func:`tabular.improvement.improve_agent`.  Returns the full history.
+    """
+    check_evaluation_inputs(game, policy, q, objective)
+    if not (np.isfinite(tol) and tol >= 0.0):
+        raise ValueError(f"tol: expected a finite value >= 0, got {tol}")
+    if (
+        isinstance(max_sweeps, bool)
+        or not isinstance(max_sweeps, (int, np.integer))
+        or max_sweeps < 1
+    ):
+        raise ValueError(f"max_sweeps: expected an int >= 1, got {max_sweeps!r}")
+    v, big_q = evaluate_state_values(game, policy, q, objective)  # (N, S), (N, S, K)
+    values, objective_values = [v], [evaluate_global_objective(game, policy, q, objective)]
+    policies, qs, agents, sweeps = [policy], [q], [], []
+    converged = False
+    for sweep in range(max_sweeps):
+        moved = 0.0
+        for i in range(game.n_agents):
+            new_policy, q = improve_agent(
+                game,
+                policy,
+                q,
+                i,
+                big_q[i],
+                objective,
+                stop_grad_a=stop_grad_a,
+                n_rounds=n_rounds,
+                n_ba_sweeps=n_ba_sweeps,
+                solver=solver,
+            )
+            moved, policy = max(moved, policy_distance(policy, new_policy)), new_policy
+            v, big_q = evaluate_state_values(game, policy, q, objective)
+            values.append(v)
+            objective_values.append(evaluate_global_objective(game, policy, q, objective))
+            policies.append(policy), qs.append(q), agents.append(i), sweeps.append(sweep)
+        if moved <= tol:
+            converged = True
+            break
+    return IterationHistory(
+        np.array(agents, dtype=int),
+        np.array(sweeps, dtype=int),
+        np.stack(values),
+        np.stack(objective_values),
+        tuple(policies),
+        tuple(qs),
+        converged,
+    )

@@ -1,0 +1,146 @@
+"""Command line: ``vm3ac train | evaluate | plot`` (also ``python -m vm3ac_ref``).
+
+::
+
+    vm3ac train --env cn3 --algo vm3ac --steps 200000 --seed 0 --out runs/x \\
+                [--set field=value ...] [--quiet]
+    vm3ac train --resume runs/x [--steps N] [--quiet]
+    vm3ac evaluate runs/x [--episodes M] [--exec-z zero shared_seed independent]
+                          [--eval-action sample|mean] [--phase K]
+    vm3ac plot runs/* --out curves.png [--title T]
+    vm3ac golden export | compare ...   (vm3ac_ref.golden)
+
+``--set`` takes any field of VM3ACConfig or TrainConfig (``algo.``/``train.``
+prefixes optional), repeatable and with several pairs per flag:
+``--set hidden=16,16 batch_size=32 --set warmup_steps=50``.  Configuration
+errors exit with status 2 before any work; a training run stopped by a
+non-finite value exits with status 1.  ``evaluate`` prints one JSON object
+per execution mode on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from vm3ac_ref.config import ALGOS, resolve_config
+from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES
+from vm3ac_ref.golden import add_golden_subparser, cmd_golden
+
+EXIT_CONFIG = 2
+EXIT_STOPPED = 1
+
+
+def parse_sets(pairs: list[str] | None) -> dict[str, str]:
+    """``["a=1", "b=x,y"]`` -> ``{"a": "1", "b": "x,y"}`` (later pairs win)."""
+    out: dict[str, str] = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set {pair!r}: expected field=value")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``vm3ac``."""
+    p = argparse.ArgumentParser(prog="vm3ac", description="VM3-AC reference implementation")
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train a new run, or resume one")
+    t.add_argument("--env", help="environment (cn3, pp2, ..., or a registry name)")
+    t.add_argument("--algo", choices=ALGOS, help="algorithm (default vm3ac)")
+    t.add_argument("--steps", type=int, help="total environment steps (total_steps)")
+    t.add_argument("--seed", type=int, help="root seed")
+    t.add_argument("--out", help="run directory to create")
+    t.add_argument("--set", nargs="+", action="extend", metavar="FIELD=VALUE", default=[])
+    t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    t.add_argument("--quiet", action="store_true", help="no progress line on stderr")
+    e = sub.add_parser("evaluate", help="evaluate a run's checkpoint (decentralized execution)")
+    e.add_argument("run_dir")
+    e.add_argument("--episodes", type=int)
+    e.add_argument("--exec-z", nargs="+", choices=EXEC_Z_MODES, dest="exec_z")
+    e.add_argument("--eval-action", choices=EVAL_ACTIONS, dest="eval_action")
+    e.add_argument("--phase", type=int, help="evaluation number whose seeds to use")
+    g = sub.add_parser("plot", help="learning curves with 95%% t-bands across seeds")
+    g.add_argument("run_dirs", nargs="+")
+    g.add_argument("--out", required=True, help="PNG file to write")
+    g.add_argument("--title")
+    add_golden_subparser(sub)
+    return p
+
+
+def cmd_train(args) -> int:
+    """``vm3ac train``: validate everything, then train or resume."""
+    from vm3ac_ref import train
+
+    progress = not args.quiet
+    if args.resume:
+        given = [f"--{k}" for k in ("env", "algo", "seed", "out") if getattr(args, k) is not None]
+        if given or args.set:
+            raise ValueError(
+                f"--resume continues a run as configured; only --steps may change "
+                f"(got {given + ['--set'] * bool(args.set)})"
+            )
+        train.resume(args.resume, total_steps=args.steps, progress=progress)
+        return 0
+    if args.env is None or args.out is None:
+        raise ValueError("train: --env and --out are required (or --resume RUN_DIR)")
+    overrides: dict[str, object] = parse_sets(args.set)
+    overrides |= {
+        k: v for k, v in (("total_steps", args.steps), ("seed", args.seed)) if v is not None
+    }
+    config = resolve_config(args.env, args.algo or "vm3ac", overrides)
+    train.train(config, args.out, progress=progress)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    """``vm3ac evaluate``: one JSON line per execution mode."""
+    from vm3ac_ref.train import evaluate_saved
+
+    for mode in args.exec_z or [None]:
+        saved, res, phase = evaluate_saved(
+            args.run_dir, args.episodes, mode, args.eval_action, args.phase
+        )
+        t = saved.config.train
+        record = {
+            "run": args.run_dir,
+            "step": saved.step,
+            "phase": phase,
+            "exec_z": mode or t.exec_z,
+            "eval_action": args.eval_action or t.eval_action,
+            "episodes": int(res.returns.size),
+            "return_mean": res.mean,
+            "return_std": res.std,
+        }
+        print(json.dumps(record))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    """``vm3ac plot``: one curve per algorithm into a PNG."""
+    from vm3ac_ref.plot import plot_runs
+
+    try:
+        plot_runs(args.run_dirs, args.out, args.title)
+    except ImportError as e:  # matplotlib missing: the message says how to install it
+        print(f"vm3ac plot: error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``vm3ac``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded by golden traces
+    commands = {"train": cmd_train, "evaluate": cmd_evaluate, "plot": cmd_plot}
+    commands["golden"] = cmd_golden
+    try:
+        return commands[args.command](args)
+    except ValueError as e:
+        print(f"vm3ac {args.command}: error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    except FloatingPointError as e:
+        print(f"vm3ac {args.command}: {e}", file=sys.stderr)
+        return EXIT_STOPPED

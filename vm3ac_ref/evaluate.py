@@ -1,0 +1,213 @@
+"""Decentralized execution (Sec. 4.2, Algorithm 1 of Appendix C): evaluation episodes.
+
+At execution every agent i acts on its own observation o^i_t only, with its
+own policy pi^i(. | o^i_t, z_t), and without communication.  The latent z_t
+is chosen by ``exec_z`` (decision D-65):
+
+* ``zero``: z_t = 0 at every step (Algorithm 1, "z_t = 0").
+* ``shared_seed``: Sec. 4.2 -- every agent owns a Gaussian generator built from
+  one seed distributed once at the start of the execution phase and draws
+  z_t ~ N(0, I) from it at each step; the N generators are equal, so the
+  agents share z_t i.i.d. over time with no message exchanged.
+* ``independent``: each agent's latent generator has its own seed (a negative
+  control: the latent is no longer common).
+
+The policy noise eps^i_t comes from a per-agent generator in every mode;
+``eval_action = "mean"`` takes tanh of the mean instead of a sample.
+
+Seeds of one execution phase (one evaluation) are a pure function of the
+run's evaluation stream and the phase number (decision D-93), so an
+evaluation is reproducible from the checkpoint alone and resuming a run
+needs no evaluation state.  The return of an episode is the sum over its
+steps of the mean reward over agents (the y-axis of Fig. 3, D-92).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from vm3ac_ref.config import VM3ACConfig
+from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.networks import Dims
+from vm3ac_ref.update import policy_act
+
+EXEC_Z_MODES = ("zero", "shared_seed", "independent")
+EVAL_ACTIONS = ("sample", "mean")
+# Environment reset seeds are drawn in [0, ENV_SEED_HIGH): every gymnasium /
+# PettingZoo seeding routine accepts a non-negative 31-bit integer.
+ENV_SEED_HIGH = 2**31 - 1
+# Children of a phase's SeedSequence (D-93): episode seeds, the shared latent
+# seed, the per-agent policy-noise seeds, the per-agent independent latents.
+_ENV, _SHARED_LATENT, _AGENT_NOISE, _AGENT_LATENT = 0, 1, 2, 3
+
+
+def child_seed(ss: np.random.SeedSequence, *key: int) -> np.random.SeedSequence:
+    """The descendant of ``ss`` at ``key`` (as ``spawn`` would make it), without spawning.
+
+    ``SeedSequence.spawn`` child ``k`` is ``SeedSequence(entropy, spawn_key + (k,))``;
+    building it directly keeps every stream a pure function of its key.
+    """
+    return np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, *key))
+
+
+def raise_if_nonfinite(values, quantity: str, step: int, agents: Sequence[str]) -> None:
+    """Raise ``FloatingPointError`` naming the quantity, the step and the agent of a NaN/inf.
+
+    ``values`` has the agents on its first axis (``(N, ...)``); any other
+    leading size (e.g. ``x (X,)``) is reported by its index instead.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    bad = ~np.isfinite(v)
+    if not np.any(bad):
+        return
+    idx = tuple(int(k) for k in np.argwhere(bad)[0])
+    who = f"agent {agents[idx[0]]!r}" if v.ndim >= 1 and v.shape[0] == len(agents) else "entry"
+    raise FloatingPointError(f"non-finite {quantity} at step {step}, {who} (index {idx}): {v[idx]}")
+
+
+@dataclass(frozen=True)
+class ExecutionSeeds:
+    """The seeds of one execution phase: what is distributed once, at its start (D-93).
+
+    Attributes
+    ----------
+    env : SeedSequence
+        Reset seeds of the phase's episodes.
+    shared_latent : SeedSequence
+        The one seed of Sec. 4.2; every agent builds its own generator from it.
+    agent_noise : tuple of SeedSequence
+        Agent i's policy-noise seed, length N.
+    agent_latent : tuple of SeedSequence
+        Agent i's own latent seed for ``exec_z = "independent"``, length N.
+    """
+
+    env: np.random.SeedSequence
+    shared_latent: np.random.SeedSequence
+    agent_noise: tuple[np.random.SeedSequence, ...]
+    agent_latent: tuple[np.random.SeedSequence, ...]
+
+
+def execution_seeds(
+    eval_stream: np.random.SeedSequence, phase: int, n_agents: int
+) -> ExecutionSeeds:
+    """The seeds of execution phase ``phase`` (the phase-th evaluation of a run), D-93."""
+    if int(phase) < 0:
+        raise ValueError(f"phase: expected >= 0, got {phase}")
+    ss = child_seed(eval_stream, int(phase))
+    return ExecutionSeeds(
+        env=child_seed(ss, _ENV),
+        shared_latent=child_seed(ss, _SHARED_LATENT),
+        agent_noise=tuple(child_seed(ss, _AGENT_NOISE, i) for i in range(n_agents)),
+        agent_latent=tuple(child_seed(ss, _AGENT_LATENT, i) for i in range(n_agents)),
+    )
+
+
+class DecentralizedAgents:
+    """The N agents' private generators during one execution phase.
+
+    Agent i holds ``latent_rngs[i]`` and ``noise_rngs[i]``, built by itself
+    from the phase's seeds; nothing is exchanged between agents afterwards.
+    The generators are N distinct objects, so drawing from them is a loop
+    over agents by design; the policy forward is one call for all agents.
+    """
+
+    def __init__(self, seeds: ExecutionSeeds, exec_z: str, dims: Dims, cfg: VM3ACConfig):
+        if exec_z not in EXEC_Z_MODES:
+            raise ValueError(f"exec_z: expected one of {EXEC_Z_MODES}, got {exec_z!r}")
+        if len(seeds.agent_noise) != dims.n_agents:
+            raise ValueError(
+                f"seeds: expected {dims.n_agents} agents, got {len(seeds.agent_noise)}"
+            )
+        self.exec_z, self.dims, self.cfg = exec_z, dims, cfg
+        self.dtype = np.dtype(cfg.dtype)
+        self.noise_rngs = [np.random.default_rng(s) for s in seeds.agent_noise]
+        if exec_z == "shared_seed":
+            latent_seeds = [seeds.shared_latent] * dims.n_agents
+        else:
+            latent_seeds = list(seeds.agent_latent)
+        self.latent_rngs = [np.random.default_rng(s) for s in latent_seeds]
+
+    def step_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each agent's own ``z^i_t`` and ``eps^i_t``: ``z (N, 1, Z)``, ``eps (N, 1, A)``."""
+        Z, A, N = self.cfg.latent_dim, self.dims.act_dim, self.dims.n_agents
+        if self.exec_z == "zero":
+            z = np.zeros((N, 1, Z), dtype=self.dtype)  # (N, 1, Z), Algorithm 1
+        else:
+            z = np.stack([r.standard_normal((1, Z), dtype=self.dtype) for r in self.latent_rngs])
+        eps = np.stack([r.standard_normal((1, A), dtype=self.dtype) for r in self.noise_rngs])
+        return z, eps  # (N, 1, Z), (N, 1, A)
+
+    def act(self, actor: FlatParams, obs: np.ndarray, mean: bool) -> np.ndarray:
+        """Every agent's action from its own observation: ``obs (N, O)`` -> ``a (N, A)``."""
+        z, eps = self.step_noise()
+        o = np.asarray(obs, dtype=self.dtype)[:, None, :]  # (N, 1, O)
+        a = policy_act(actor, o, z, eps, self.cfg, self.dims, mean=mean)  # (N, 1, A)
+        return a[:, 0, :]  # (N, A)
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Returns and lengths of the M episodes of one evaluation, ``(M,)`` each."""
+
+    returns: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def mean(self) -> float:
+        """Mean return over the M episodes."""
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        """Standard deviation of the return over the M episodes (ddof = 0)."""
+        return float(np.std(self.returns))
+
+
+def run_episode(
+    env, agents: DecentralizedAgents, actor: FlatParams, seed: int, mean: bool
+) -> tuple[float, int]:
+    """One episode of decentralized execution from ``env.reset(seed)``: ``(return, length)``.
+
+    The return is ``sum_t mean_i r^i_t`` (D-92).
+    """
+    obs, _ = env.reset(seed=int(seed))
+    total, t, done = 0.0, 0, False
+    while not done:
+        res = env.step(agents.act(actor, obs, mean))
+        t += 1
+        raise_if_nonfinite(res.obs, "evaluation observation", t, env.agents)
+        raise_if_nonfinite(res.rewards, "evaluation reward", t, env.agents)
+        total += float(np.mean(res.rewards))  # D-92
+        obs, done = res.obs, bool(res.terminated or res.truncated)
+    return total, t
+
+
+def evaluate_policy(
+    env,
+    actor: FlatParams,
+    cfg: VM3ACConfig,
+    dims: Dims,
+    seeds: ExecutionSeeds,
+    episodes: int,
+    exec_z: str = "zero",
+    eval_action: str = "sample",
+) -> EvalResult:
+    """Decentralized execution of ``actor`` for ``episodes`` episodes (one execution phase).
+
+    The agents build their generators once from ``seeds`` (D-65, D-93) and
+    keep them over the phase's episodes; episode k starts from
+    ``env.reset(seed_k)`` with ``seed_k`` the k-th draw from ``seeds.env``.
+    """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes: expected >= 1, got {episodes}")
+    if eval_action not in EVAL_ACTIONS:
+        raise ValueError(f"eval_action: expected one of {EVAL_ACTIONS}, got {eval_action!r}")
+    agents = DecentralizedAgents(seeds, exec_z, dims, cfg)
+    env_seeds = np.random.default_rng(seeds.env).integers(0, ENV_SEED_HIGH, size=int(episodes))
+    out = [run_episode(env, agents, actor, s, eval_action == "mean") for s in env_seeds]
+    returns = np.array([r for r, _ in out], dtype=np.float64)  # (M,)
+    lengths = np.array([t for _, t in out], dtype=np.int64)  # (M,)
+    return EvalResult(returns=returns, lengths=lengths)

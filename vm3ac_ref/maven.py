@@ -1,0 +1,571 @@
+"""Continuous-action MAVEN (Appendix F): the idea of MAVEN (Mahajan et al. 2019) on actor-critic.
+
+Appendix F says only that "the idea of MAVEN [was applied] to actor-critic".
+This port (docs/baselines.md; decisions D-118..D-129) keeps MAVEN's three
+ingredients and puts them on the project's MA-SAC:
+
+* a categorical latent ``z in {0..K-1}`` drawn ONCE PER EPISODE, shared by
+  every agent and fed as ``onehot_K(z)`` to every network (D-118); its
+  distribution is uniform or a learned policy ``p_omega(z | x_0)`` on the
+  episode's first centralized input, trained by REINFORCE on the episode
+  return (D-119);
+* per agent i a tanh-Gaussian policy ``pi^i(a | o^i, z)`` and MA-SAC's soft
+  centralized critics conditioned on z: twin ``Q^{i,k}(x, a, z)``,
+  ``V^i(x, z)``, target ``V_bar^i(x, z)`` (D-120);
+* a variational discriminator ``q_upsilon(z | x, a^1..a^N)`` trained by
+  cross-entropy on the current policies' actions; its log-likelihood enters
+  the actor objective with weight ``lambda_MI`` (D-121, D-122).
+
+How it differs from VM3-AC: VM3-AC draws a fresh Gaussian z at EVERY step and
+regularises the mutual information between the agents' ACTIONS (through q_xi
+predicting a^j from a^i); MAVEN holds one categorical z for a whole episode
+and maximises the information between z and the agents' behaviour
+(a lower bound on I(z; x, a) per transition).  With z constant over an
+episode, (x, z) is the critics' Markov state, so the critics take z.
+
+API: the shape of :mod:`vm3ac_ref.update`, plus the per-episode hooks
+:func:`episode_latent`, :func:`latent_input` and :func:`on_episode_end`, and
+:class:`MAVENBatch` (a Batch with the episode latent of each transition).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref.distributions import (
+    squashed_gaussian_backward,
+    squashed_gaussian_log_prob,
+    squashed_gaussian_sample,
+)
+from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.losses import critic_loss, critic_target, value_loss, value_target
+from vm3ac_ref.maddpg import (
+    CHOICES,
+    check_config_fields,
+    check_gradients,
+    flatten_grads,
+    raise_if_nonfinite,
+    state_from_layouts,
+)
+from vm3ac_ref.networks import (
+    Batch,
+    Dims,
+    Noise,
+    action_columns,
+    actor_q_input,
+    agent_slice,
+    check_batch,
+    mlp_apply,
+    mlp_backward_partial,
+    policy_backward,
+    policy_forward,
+    policy_input,
+    q_input,
+    scalar_forward,
+    stack_input,
+)
+from vm3ac_ref.nn import MLPSpec, mlp_init
+from vm3ac_ref.optim import AdamConfig, adam_init, adam_step, polyak_update
+from vm3ac_ref.update import TrainState, state_to_arrays
+
+__all__ = [
+    "ALGO",
+    "LATENT_PER_EPISODE",
+    "MAVENBatch",
+    "MAVENConfig",
+    "compute_gradients",
+    "episode_latent",
+    "init_state",
+    "latent_input",
+    "on_episode_end",
+    "policy_act",
+    "polyak_targets",
+    "sample_noise",
+    "state_from_arrays",
+    "state_to_arrays",
+    "update_step",
+    "with_latent",
+]
+
+ALGO = "maven"
+# The training loop draws one latent per episode (episode_latent) and stores it.
+LATENT_PER_EPISODE = True
+LATENT_POLICIES = ("uniform", "learned")
+STEP_OPTIMIZERS = ("actor", "critic")  # what update_step moves; "latent" moves per episode
+
+
+@dataclass(frozen=True)
+class MAVENConfig:
+    """Continuous-action MAVEN hyper-parameters (Appendix F; D-118..D-129).
+
+    Attributes
+    ----------
+    algo : str
+        Always ``"maven"`` (the training loop dispatches on it).
+    beta : float
+        Temperature beta of the soft critics and the actor; the MA-SAC value of
+        the Appendix E table (0.1 = cn3, D-120).
+    n_latents : int
+        K, the number of values of the categorical latent; 2 (MAVEN's
+        ``noise_dim: 2`` in its noisemix configs, D-118).
+    mi_weight : float
+        lambda_MI, the weight of the discriminator's cross-entropy in the
+        actor objective; 1.0 (MAVEN's ``mi_loss: 1``, D-121).
+    latent_policy : str
+        ``uniform`` (MAVEN's default ``noise_bandit: False``) or ``learned``
+        (p_omega(z | x_0), REINFORCE per episode, D-119).
+    latent_entropy : float
+        eta, the weight of the exact entropy of p_omega in its loss; 0.001
+        (MAVEN's ``entropy_scaling``, D-119).
+    gamma, lr, tau, batch_size, hidden :
+        table:app1 values, as for every algorithm: 0.99, 3e-4, 0.005, 128, (128, 128).
+    target_update : str
+        ``per_step`` (D-63) or ``per_episode``.
+    log_std_min, log_std_max : float
+        Range of the policy's log-std (D-05).
+    dtype : str
+        Floating type of parameters and computation.
+    """
+
+    algo: str = ALGO
+    beta: float = 0.1
+    n_latents: int = 2
+    mi_weight: float = 1.0
+    latent_policy: str = "uniform"
+    latent_entropy: float = 0.001
+    gamma: float = 0.99
+    lr: float = 3e-4
+    tau: float = 0.005
+    batch_size: int = 128
+    hidden: tuple[int, ...] = (128, 128)
+    target_update: str = "per_step"
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+    dtype: str = "float64"
+
+    def __post_init__(self) -> None:
+        choices = {"algo": (ALGO,), "latent_policy": LATENT_POLICIES, **CHOICES}
+        non_negative = ("beta", "mi_weight", "latent_entropy")
+        check_config_fields(self, choices, ("lr", "batch_size"), non_negative)
+        if not (isinstance(self.n_latents, int) and self.n_latents >= 2):
+            raise ValueError(f"MAVENConfig.n_latents: expected an int >= 2, got {self.n_latents!r}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"MAVENConfig.gamma: expected in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"MAVENConfig.tau: expected in (0, 1], got {self.tau}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"MAVENConfig.hidden: expected positive widths, got {self.hidden}")
+        if self.log_std_min >= self.log_std_max:
+            raise ValueError("MAVENConfig: expected log_std_min < log_std_max")
+
+    @property
+    def latent_dim(self) -> int:
+        """Width of the latent input of every network: K (the one-hot of z)."""
+        return self.n_latents
+
+    @property
+    def temperature(self) -> float:
+        """beta of the soft critics and the actor."""
+        return self.beta
+
+
+@dataclass(frozen=True)
+class MAVENBatch(Batch):
+    """A :class:`Batch` plus ``latent (B,)``: the int episode latent z of each transition."""
+
+    latent: np.ndarray
+
+
+def with_latent(batch: Batch, latent: np.ndarray) -> MAVENBatch:
+    """``batch`` with the stored episode latents ``latent (B,)`` (ints in [0, K))."""
+    fields = {k: getattr(batch, k) for k in Batch.__dataclass_fields__}
+    return MAVENBatch(**fields, latent=np.asarray(latent))
+
+
+def optimizers(cfg: MAVENConfig) -> tuple[str, ...]:
+    """Optimizer buffers: ``actor``, ``critic`` and, for a learned latent policy, ``latent``."""
+    return (*STEP_OPTIMIZERS, "latent") if cfg.latent_policy == "learned" else STEP_OPTIMIZERS
+
+
+# ------------------------------------------------------------------ networks
+def network_specs(dims: Dims, cfg: MAVENConfig) -> dict[str, tuple[MLPSpec, int]]:
+    """``{kind: (spec, stack size)}`` of every network (D-126); K = ``cfg.n_latents``.
+
+    policy ``[o^i, z] -> [m, l_raw]`` (N); disc ``[x, a^1..a^N] -> K logits`` (1);
+    q ``[x, a^1..a^N, z] -> 1`` (2N, ``Q^{i,k}`` at ``(k-1) N + i``); v ``[x, z] -> 1``
+    (N); zpol ``x_0 -> K logits`` (1, only for ``latent_policy = "learned"``).
+    """
+    N, O, A, X, K = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim, cfg.n_latents
+    h = tuple(cfg.hidden)
+    specs = {
+        "policy": (MLPSpec(O + K, h, 2 * A, "none"), N),
+        "disc": (MLPSpec(X + N * A, h, K, "none"), 1),
+        "q": (MLPSpec(X + N * A + K, h, 1, "none"), 2 * N),
+        "v": (MLPSpec(X + K, h, 1, "none"), N),
+    }
+    if cfg.latent_policy == "learned":
+        specs["zpol"] = (MLPSpec(X, h, K, "none"), 1)
+    return specs
+
+
+def buffer_layouts(dims: Dims, cfg: MAVENConfig) -> dict[str, dict[str, tuple[int, ...]]]:
+    """Names and shapes of ``actor``, ``critic``, ``target`` (and ``latent``) buffers (D-126)."""
+    groups = {"actor": ("policy", "disc"), "critic": ("q", "v"), "target": ("v",)}
+    groups["latent"] = ("zpol",)
+    specs = network_specs(dims, cfg)
+    layouts = {}
+    for buf, kinds in groups.items():
+        shapes = {
+            f"{kind}/{k}": s
+            for kind in kinds
+            if kind in specs
+            for k, s in specs[kind][0].param_shapes(specs[kind][1]).items()
+        }
+        if shapes:
+            layouts[buf] = shapes
+    return layouts
+
+
+def init_state(rng: np.random.Generator, dims: Dims, cfg: MAVENConfig) -> TrainState:
+    """Initial networks (D-03; draw order policy, disc, q, v, zpol), ``V_bar = V``, zero moments."""
+    arrays = {}
+    for kind, (spec, n) in network_specs(dims, cfg).items():
+        params = mlp_init(rng, spec, n, np.dtype(cfg.dtype))
+        arrays.update({f"{kind}/{k}": v for k, v in params.items()})
+    lay = buffer_layouts(dims, cfg)
+    bufs = {b: FlatParams.from_arrays({k: arrays[k] for k in lay[b]}) for b in lay}
+    params = {k: bufs[k] for k in optimizers(cfg)}
+    return TrainState(params, bufs["target"], {k: adam_init(params[k].flat) for k in params}, 0)
+
+
+def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: MAVENConfig) -> Noise:
+    """One step's noise: ``eps (N, B, A)`` standard normal, ``z (B, 0)``, ``z_extra (0, B, 0)``.
+
+    MAVEN's latent is data (the stored episode z), not per-step noise (D-125).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected numpy.random.Generator, got {type(rng).__name__}")
+    if int(batch_size) < 1:
+        raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+    B, dt = int(batch_size), np.dtype(cfg.dtype)
+    eps = rng.standard_normal((dims.n_agents, B, dims.act_dim)).astype(dt)  # (N, B, A)
+    return Noise(np.zeros((B, 0), dtype=dt), eps, np.zeros((0, B, 0), dtype=dt))
+
+
+# ------------------------------------------------------------- latent inputs
+def latent_input(latent, cfg: MAVENConfig) -> np.ndarray:
+    """``onehot_K(z)`` of int latents ``latent (...)`` -> ``(..., K)`` in ``cfg.dtype`` (D-118)."""
+    z = np.asarray(latent)
+    K = cfg.n_latents
+    if not np.issubdtype(z.dtype, np.integer):
+        raise ValueError(f"latent: expected integers in [0, {K}), got dtype {z.dtype}")
+    if np.any((z < 0) | (z >= K)):
+        raise ValueError(f"latent: expected integers in [0, {K}), got {z}")
+    return np.eye(K, dtype=np.dtype(cfg.dtype))[z]  # (..., K)
+
+
+def log_softmax(logits: np.ndarray) -> np.ndarray:
+    """``log softmax`` over the last axis, max-subtracted (exact for any finite logits)."""
+    shifted = logits - logits.max(axis=-1, keepdims=True)  # (..., K)
+    return shifted - np.log(np.exp(shifted).sum(axis=-1, keepdims=True))
+
+
+def _check_one_hot(z: np.ndarray, name: str) -> None:
+    """``z (..., K)`` must be one-hot rows (MAVEN's latent is categorical, D-118)."""
+    if not (np.all((z == 0.0) | (z == 1.0)) and np.all(z.sum(axis=-1) == 1.0)):
+        raise ValueError(f"{name}: expected one-hot rows of the categorical latent (D-118)")
+
+
+# -------------------------------------------------------------- the policies
+def sample_actions(policy: Mapping[str, np.ndarray], obs, z_in, eps, cfg: MAVENConfig):
+    """Reparameterised ``a~^k = tanh(m_k + exp(l_k) eps^k)`` at ``[o^k, onehot(z)]`` and log pi.
+
+    The policy of D-118 (notes 1.4 item 2 with the categorical z).  Shapes:
+    ``obs (N, B, O)``, ``z_in (B, K)``, ``eps (N, B, A)`` -> ``a (N, B, A)``,
+    ``log_pi (N, B)``; returns ``(a, log_pi, cache)``.
+    """
+    mu, log_std, p_cache = policy_forward(policy, policy_input(obs, z_in), cfg)  # (N, B, A)
+    a, _ = squashed_gaussian_sample(mu, log_std, eps)  # (N, B, A)
+    log_pi = squashed_gaussian_log_prob(mu, log_std, eps)  # (N, B)
+    return a, log_pi, (mu, log_std, eps, p_cache)
+
+
+def sample_actions_backward(d_a, d_logp, cache) -> dict[str, np.ndarray]:
+    """Policy gradients of :func:`sample_actions` given ``d_a (N, B, A)``, ``d_logp (N, B)``."""
+    mu, log_std, eps, p_cache = cache
+    d_mu, d_log_std = squashed_gaussian_backward(d_a, d_logp, mu, log_std, eps)  # (N, B, A)
+    return policy_backward(d_mu, d_log_std, p_cache)
+
+
+# ----------------------------------------------------------------- the losses
+def discriminator_loss(
+    disc: Mapping[str, np.ndarray], x: np.ndarray, a: np.ndarray, latent: np.ndarray, weight: float
+):
+    """MAVEN's variational MI loss (Mahajan et al. 2019, Sec. 4), per transition (D-121).
+
+    ``L_MI = (1/B) sum_b -log q_upsilon(z_b | x_b, a~^1_b, ..., a~^N_b)`` with
+    ``q_upsilon = softmax(MLP_upsilon([x, a^1..a^N]))``; ``H(z) + E log q`` is a
+    lower bound on ``I(z; x, a)`` (Barber-Agakov), so minimising ``L_MI`` over
+    the discriminator tightens it and over the actors raises it.  Gradients
+    are those of ``weight * L_MI`` w.r.t. the discriminator and the actions.
+    Shapes: ``x (B, X)``, ``a (N, B, A)``, ``latent (B,)`` ints ->
+    ``(L_MI, grads of disc, d_a (N, B, A), log_q (B,))``.
+    """
+    n, b, a_dim = a.shape
+    inp = q_input(x, None, a, True)[None]  # (1, B, X + N A)
+    logits, cache = mlp_apply(disc, inp, "none")  # (1, B, K)
+    logp = log_softmax(logits[0])  # (B, K)
+    log_q = logp[np.arange(b), latent]  # (B,)
+    onehot = np.eye(logp.shape[-1], dtype=logp.dtype)[latent]  # (B, K)
+    d_logits = weight * (np.exp(logp) - onehot) / b  # (B, K)
+    rows = (x.shape[-1] + np.arange(n * a_dim))[None]  # (1, N A) action columns
+    d_in, grads = mlp_backward_partial(d_logits[None], cache, rows, True)  # (1, B, N A)
+    d_a = d_in[0].reshape(b, n, a_dim).transpose(1, 0, 2)  # (N, B, A)
+    return -float(np.mean(log_q)), grads, d_a, log_q
+
+
+def actor_critic_terms(q_all: Mapping[str, np.ndarray], x, obs, a, z_in, dims: Dims):
+    """Both critics at the fresh joint action, with ``d(-Q^{i,1})/da^i`` for the actor loss.
+
+    Critic i's input is ``[x, sg(a~^1), .., a~^i, .., sg(a~^N), onehot(z)]`` (the
+    other agents' actions are the fresh same-z samples, stop-gradient, as in
+    VM3-AC, D-123).  Shapes: ``a (N, B, A)``, ``z_in (B, K)`` ->
+    ``q1, q2 (N, B)`` and ``d_a (N, B, A)`` of ``(1/B) sum_b -Q^{i,1}``.
+    """
+    n, b, _ = a.shape
+    joint = actor_q_input(x, obs, a, a, True)  # (N, B, X + N A)
+    inp = np.concatenate([joint, np.broadcast_to(z_in, (n, *z_in.shape))], axis=-1)  # (N, B, I)
+    q1, c1 = scalar_forward(agent_slice(q_all, slice(0, n)), inp)  # (N, B)
+    q2, _ = scalar_forward(agent_slice(q_all, slice(n, 2 * n)), inp)  # (N, B)
+    d_q = np.full((n, b, 1), -1.0 / b, dtype=q1.dtype)  # (N, B, 1)
+    d_a, _ = mlp_backward_partial(d_q, c1, action_columns(dims, True), param_grads=False)
+    return q1, q2, d_a
+
+
+def actor_loss(actor: FlatParams, critic: FlatParams, batch: MAVENBatch, eps, cfg, dims: Dims):
+    """eq:loss_actor_va (Sec. 4.1) of MA-SAC with z, plus MAVEN's MI term (D-121, D-123).
+
+    ``L^i = (1/B) sum_b [ -Q^{i,1}(x_b, a~_b, z_b) + beta log pi^i(a~^i_b | o^i_b, z_b) ]``
+    per agent, and the joint objective ``sum_i L^i + lambda_MI L_MI`` minimised
+    over the policies and the discriminator (critics frozen).  Returns
+    ``(loss_pi (N,), L_MI, grads of policy/* and disc/*, aux)`` with ``aux``
+    = ``(a, log_pi, q1, q2, log_q)`` reused by the V target.
+    """
+    z_in = latent_input(batch.latent, cfg)  # (B, K)
+    n, b = batch.rewards.shape
+    a, log_pi, s_cache = sample_actions(actor.group("policy"), batch.obs, z_in, eps, cfg)
+    q1, q2, d_a_q = actor_critic_terms(critic.group("q"), batch.x, batch.obs, a, z_in, dims)
+    ce, g_disc, d_a_mi, log_q = discriminator_loss(
+        actor.group("disc"), batch.x, a, batch.latent, cfg.mi_weight
+    )
+    loss_pi = (-q1 + cfg.beta * log_pi).mean(axis=1)  # (N,)
+    d_logp = np.full((n, b), cfg.beta / b, dtype=log_pi.dtype)  # (N, B)
+    g_pol = sample_actions_backward(d_a_q + d_a_mi, d_logp, s_cache)
+    grads = {f"policy/{k}": v for k, v in g_pol.items()} | {
+        f"disc/{k}": v for k, v in g_disc.items()
+    }
+    return loss_pi, ce, grads, (a, log_pi, q1, q2, log_q)
+
+
+def critic_losses(critic: FlatParams, target: FlatParams, batch: MAVENBatch, aux, cfg, dims):
+    """eq:practical_value and eq:loss_critic1/2 (Sec. 4.1) with z in every input (D-120, D-122).
+
+    ``V_hat^i = min_k Q^{i,k}(x, a~, z) - beta log pi^i(a~^i | o^i, z)`` (fresh
+    same-z actions, no MI bonus); ``Q_hat^i = r^i + gamma (1 - d) V_bar^i(x', z)``
+    (the target value net only, the episode's z).  Returns
+    ``(loss_v (N,), loss_q (2, N), grads of q/* and v/*, v_hat, q_hat)``.
+    """
+    _, log_pi, q1, q2, _ = aux
+    n = dims.n_agents
+    z_in = latent_input(batch.latent, cfg)  # (B, K)
+    v_hat = value_target(q1, q2, log_pi, np.zeros_like(log_pi), cfg.beta, 0.0)  # (N, B)
+    v_in = np.concatenate([batch.x, z_in], axis=-1)  # (B, X + K)
+    loss_v, g_v = value_loss(critic.group("v"), v_in, v_hat)
+    v_next_in = np.concatenate([batch.x_next, z_in], axis=-1)  # (B, X + K), same z: D-128
+    v_next, _ = scalar_forward(target.group("v"), stack_input(v_next_in, n))  # (N, B)
+    q_hat = critic_target(batch.rewards, batch.terminated, v_next, cfg.gamma)  # (N, B)
+    q_in = np.concatenate([q_input(batch.x, None, batch.actions, True), z_in], axis=-1)
+    loss_q, g_q = critic_loss(critic.group("q"), q_in, q_hat)
+    grads = {f"q/{k}": v for k, v in g_q.items()} | {f"v/{k}": v for k, v in g_v.items()}
+    return loss_v, loss_q, grads, v_hat, q_hat
+
+
+# ----------------------------------------------------------------- gradients
+def check_maven_batch(batch: MAVENBatch, dims: Dims, cfg: MAVENConfig) -> int:
+    """Validate ``batch`` (shapes, dtypes, actions, the int latents); return B."""
+    if not isinstance(batch, MAVENBatch):
+        raise ValueError(
+            f"batch: expected a MAVENBatch (a Batch with the episode latents), "
+            f"got {type(batch).__name__}; build it with maven.with_latent"
+        )
+    B = check_batch(batch, dims, cfg.dtype)
+    check_shape(np.asarray(batch.latent), "batch.latent", (B,), "B")
+    latent_input(batch.latent, cfg)  # validates dtype and range
+    return B
+
+
+def compute_gradients(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, dims: Dims):
+    """All losses and gradients of one step from one parameter snapshot (notes 1.4 item 9).
+
+    Returns ``(grads, losses)``: ``grads["actor"]`` (policy/*, disc/*) and
+    ``grads["critic"]`` (q/*, v/*) flat like ``state.params``; ``losses``:
+    ``loss_actor (N,)``, ``loss_mi ()``, ``loss_v (N,)``, ``loss_q (2, N)``,
+    ``log_pi (N, B)``, ``log_q (B,)``, ``v_hat``, ``q_hat (N, B)``.
+    """
+    actor, critic = state.params["actor"], state.params["critic"]
+    with np.errstate(all="ignore"):  # overflow is reported below, by name
+        loss_pi, ce, g_actor, aux = actor_loss(actor, critic, batch, noise.eps, cfg, dims)
+        loss_v, loss_q, g_critic, v_hat, q_hat = critic_losses(
+            critic, state.target, batch, aux, cfg, dims
+        )
+    losses = {"loss_actor": loss_pi, "loss_mi": np.array(ce), "loss_v": loss_v, "loss_q": loss_q}
+    for name, value in losses.items():
+        raise_if_nonfinite(name, value.T)  # agent first (loss_q is (2, N))
+    grads = {"actor": flatten_grads(actor, g_actor), "critic": flatten_grads(critic, g_critic)}
+    for buf, g in grads.items():
+        check_gradients(buf, g, dims.n_agents)
+    losses.update(log_pi=aux[1], log_q=aux[4], v_hat=v_hat, q_hat=q_hat)
+    return grads, losses
+
+
+def polyak_targets(state: TrainState, cfg: MAVENConfig) -> TrainState:
+    """``V_bar <- tau V + (1 - tau) V_bar`` for every agent (notes 1.4 item 8); a new state."""
+    critic = state.params["critic"]
+    v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, the target's layout
+    new_target = state.target.with_flat(polyak_update(state.target.flat, v_now, cfg.tau))
+    return TrainState(state.params, new_target, state.adam, state.n_updates)
+
+
+def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENConfig, dims: Dims):
+    """One gradient step for every agent: Adam on ``actor`` and ``critic``, then Polyak (D-63).
+
+    ``info`` (means over agents): ``loss_v``, ``loss_q``, ``loss_actor``,
+    ``entropy`` (``-mean log pi``), ``log_q`` (``mean log q(z | x, a~)``),
+    ``loss_mi``, ``v_hat``, ``q_hat``.  The ``latent`` buffer is not moved
+    here (see :func:`on_episode_end`).
+    """
+    B = check_maven_batch(batch, dims, cfg)
+    check_float_array(noise.eps, "noise.eps", dtype=cfg.dtype)
+    check_shape(noise.eps, "noise.eps", (dims.n_agents, B, dims.act_dim), "NBA")
+    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
+    adam_cfg = AdamConfig(lr=cfg.lr)
+    params, adam = dict(state.params), dict(state.adam)
+    for k in STEP_OPTIMIZERS:  # the two optimizers, not agents
+        new_flat, adam[k] = adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
+        params[k] = state.params[k].with_flat(new_flat)
+    new = TrainState(params, state.target, adam, state.n_updates + 1)
+    if cfg.target_update == "per_step":
+        new = polyak_targets(new, cfg)
+    info = {k: float(np.mean(losses[k])) for k in ("loss_v", "loss_q", "loss_actor", "loss_mi")}
+    info.update(entropy=-float(np.mean(losses["log_pi"])), log_q=float(np.mean(losses["log_q"])))
+    info.update(v_hat=float(np.mean(losses["v_hat"])), q_hat=float(np.mean(losses["q_hat"])))
+    return new, info
+
+
+# ------------------------------------------------------ the episode latent
+def latent_probs(params: Mapping[str, FlatParams], x0: np.ndarray, cfg: MAVENConfig):
+    """``p(z | x_0)``: uniform, or ``softmax(MLP_omega(x_0))`` (D-119).
+
+    Shapes: ``x0 (E, X)`` -> ``(probs (E, K), cache)``; ``cache`` is None for
+    the uniform distribution.
+    """
+    E, K = x0.shape[0], cfg.n_latents
+    if cfg.latent_policy == "uniform":
+        return np.full((E, K), 1.0 / K, dtype=np.dtype(cfg.dtype)), None
+    logits, cache = mlp_apply(params["latent"].group("zpol"), x0[None], "none")  # (1, E, K)
+    logp = log_softmax(logits[0])  # (E, K)
+    return np.exp(logp), (logp, cache)
+
+
+def episode_latent(rng: np.random.Generator, params, x0: np.ndarray, cfg: MAVENConfig, dims):
+    """The episode's latent ``z ~ p(z | x_0)`` as an int in [0, K) (D-119, D-125).
+
+    One uniform ``u = rng.random()`` per episode, inverted through the CDF, so
+    the uniform and the learned distribution consume the same numbers.
+    ``params`` is ``state.params``; ``x0 (X,)`` the first centralized input.
+    """
+    check_float_array(x0, "x0", ndim=1, dtype=cfg.dtype)
+    check_shape(x0, "x0", (dims.x_dim,), "X")
+    probs, _ = latent_probs(params, x0[None], cfg)  # (1, K)
+    u = rng.random()
+    k = int(np.searchsorted(np.cumsum(probs[0]), u, side="right"))
+    return min(k, cfg.n_latents - 1)  # a cumulative sum rounded below 1 never yields K
+
+
+def latent_policy_loss(zpol: Mapping[str, np.ndarray], x0, latent, returns, eta: float):
+    """REINFORCE for the latent policy ``p_omega(z | x_0)`` (Mahajan et al. 2019, Sec. 4; D-119).
+
+    ``L(omega) = (1/E) sum_e [ -R_e log p_omega(z_e | x0_e) - eta H(p_omega(. | x0_e)) ]``,
+    no baseline; with ``g = softmax``: ``dL/dlogits = (1/E) [ -R (onehot - g)
+    + eta g (log g + H) ]``.  Shapes: ``x0 (E, X)``, ``latent, returns (E,)`` ->
+    ``(loss, grads of zpol, entropy (E,))``.
+    """
+    E = x0.shape[0]
+    logits, cache = mlp_apply(zpol, x0[None], "none")  # (1, E, K)
+    logp = log_softmax(logits[0])  # (E, K)
+    p = np.exp(logp)
+    H = -(p * logp).sum(axis=-1)  # (E,)
+    onehot = np.eye(p.shape[-1], dtype=p.dtype)[latent]  # (E, K)
+    loss = float(np.mean(-returns * logp[np.arange(E), latent] - eta * H))
+    d_logits = (-returns[:, None] * (onehot - p) + eta * p * (logp + H[:, None])) / E  # (E, K)
+    _, grads = mlp_backward_partial(d_logits[None], cache, None, True)
+    return loss, grads, H
+
+
+def on_episode_end(state: TrainState, x0, latent: int, episode_return, cfg: MAVENConfig, dims):
+    """After a training episode: one Adam step of REINFORCE on ``p_omega`` (D-119, D-127).
+
+    ``x0 (X,)`` is the episode's first centralized input, ``latent`` its z and
+    ``episode_return`` the mean over agents of the undiscounted return (D-92;
+    an ``(N,)`` array is averaged).  A uniform latent distribution has nothing
+    to learn: the state is returned unchanged with empty info.
+    """
+    if cfg.latent_policy == "uniform":
+        return state, {}
+    check_float_array(x0, "x0", ndim=1, dtype=cfg.dtype)
+    check_shape(x0, "x0", (dims.x_dim,), "X")
+    R = float(np.mean(episode_return))
+    if not np.isfinite(R):
+        raise FloatingPointError(f"episode return is not finite: {episode_return}")
+    z = np.array([latent])
+    latent_input(z, cfg)  # validates the latent
+    buf = state.params["latent"]
+    R_arr = np.array([R], dtype=x0.dtype)  # (1,)
+    loss, g, H = latent_policy_loss(buf.group("zpol"), x0[None], z, R_arr, cfg.latent_entropy)
+    grads = flatten_grads(buf, {f"zpol/{k}": v for k, v in g.items()})
+    new_flat, adam = adam_step(buf.flat, grads.flat, state.adam["latent"], AdamConfig(lr=cfg.lr))
+    params = state.params | {"latent": buf.with_flat(new_flat)}
+    new = TrainState(params, state.target, state.adam | {"latent": adam}, state.n_updates)
+    return new, {"loss_latent": loss, "latent_entropy": float(H[0])}
+
+
+# ----------------------------------------------------------------- execution
+def policy_act(actor: FlatParams, obs, z, eps, cfg: MAVENConfig, dims: Dims, mean: bool = False):
+    """Decentralised actions ``a^k = tanh(m_k + exp(l_k) eps^k)`` at ``[o^k, onehot(z)]`` (D-124).
+
+    ``z (B, K)`` one-hot shared by all agents (from :func:`latent_input`) or
+    ``(N, B, K)`` per agent (independent latents, a negative control);
+    ``mean=True`` returns ``tanh(m_k)``.  Shapes: ``obs (N, B, O)``,
+    ``eps (N, B, A)`` -> ``(N, B, A)`` in (-1, 1).
+    """
+    N, O, A, K = dims.n_agents, dims.obs_dim, dims.act_dim, cfg.n_latents
+    check_float_array(obs, "obs", ndim=3, dtype=cfg.dtype)
+    check_shape(obs, "obs", (N, None, O), "NBO")
+    B = obs.shape[1]
+    check_float_array(z, "z", dtype=cfg.dtype)
+    check_shape(z, "z", (B, K) if z.ndim == 2 else (N, B, K), "BZ" if z.ndim == 2 else "NBZ")
+    _check_one_hot(z, "z")
+    check_float_array(eps, "eps", dtype=cfg.dtype)
+    check_shape(eps, "eps", (N, B, A), "NBA")
+    mu, log_std, _ = policy_forward(actor.group("policy"), policy_input(obs, z), cfg)
+    return np.tanh(mu if mean else mu + np.exp(log_std) * eps)  # (N, B, A)
+
+
+# --------------------------------------------------------------- checkpoints
+def state_from_arrays(arrays: Mapping[str, np.ndarray], dims: Dims, cfg: MAVENConfig) -> TrainState:
+    """Inverse of :func:`state_to_arrays`, validated against the layout of ``(dims, cfg)``."""
+    return state_from_layouts(arrays, buffer_layouts(dims, cfg), optimizers(cfg), cfg.dtype)

@@ -1,0 +1,395 @@
+"""The networks of VM3-AC (Sec. 4), stacked over agents, and the data they consume.
+
+Per agent ``i`` (Sec. 4, table:app1; all MLPs have ``cfg.hidden`` ReLU layers):
+
+* policy ``pi^i(a | o^i, z)``: ``MLP_phi([o^i, z]) -> [m, l_raw]``, a tanh-squashed
+  diagonal Gaussian (notes 1.4 item 2, D-67);
+* twin critics ``Q^{i,1}, Q^{i,2}(x, a)`` on ``[x, a^1, ..., a^N]`` (I-SAC:
+  ``[o^i, a^i]``), linear heads (notes 1.5 item 6, erratum E14; D-68);
+* the value ``V^i(x)`` (I-SAC: ``V^i(o^i)``) and its target ``V_bar^i``, linear heads;
+* the variational mean ``mu_xi^i([o^i, o^j, a^i, onehot_N(j)])``, shared over the
+  partners ``j != i``, with a tanh head (notes 1.4 item 3, 1.5 item 4; D-69).
+
+Parameters of one network kind are stacked over agents (``W (N, in, out)``);
+the twin critics are one stack of ``2N`` networks, ``Q^{i,k}`` at index
+``(k - 1) N + i``.  Parameters live in three flat buffers (D-66): ``actor``
+(``policy/*`` then ``qxi/*``), ``critic`` (``q/*`` then ``v/*``) and
+``target`` (``v/*``).  Every function here is pure; a backward takes the cache
+its forward returned.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref.config import VM3ACConfig
+from vm3ac_ref.distributions import clamp_log_std, clamp_log_std_backward
+from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.nn import MLPSpec, mlp_init, mlp_n_layers, tanh_backward
+
+
+# ------------------------------------------------------------------ data types
+@dataclass(frozen=True)
+class Dims:
+    """Sizes of a homogeneous N-agent environment.
+
+    Attributes
+    ----------
+    n_agents, obs_dim, act_dim, x_dim : int
+        N agents, O = dim(o^i), A = dim(a^i), X = dim(x) (the critics' input,
+        the state or all observations, Sec. 4).
+    """
+
+    n_agents: int
+    obs_dim: int
+    act_dim: int
+    x_dim: int
+
+    def __post_init__(self) -> None:
+        for name in ("n_agents", "obs_dim", "act_dim", "x_dim"):
+            v = getattr(self, name)
+            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"Dims.{name}: expected a positive int, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A minibatch of transitions from the replay buffer D (Algorithm 1).
+
+    Attributes
+    ----------
+    x : (B, X)           critic input x_t
+    obs : (N, B, O)      observations o^i_t
+    actions : (N, B, A)  buffer actions a^i_t
+    rewards : (N, B)     r^i_t (a shared reward is broadcast, notes 1.5 item 9)
+    x_next : (B, X)      x_{t+1}
+    obs_next : (N, B, O) o^i_{t+1}
+    terminated : (B,)    1.0 for a real end, 0.0 otherwise (a truncation bootstraps)
+    """
+
+    x: np.ndarray
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    x_next: np.ndarray
+    obs_next: np.ndarray
+    terminated: np.ndarray
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Every random number of one update step (notes 1.4 item 1, D-73).
+
+    Attributes
+    ----------
+    z : (B, Z)             the shared latent z_b ~ N(0, I), one per transition (Z may be 0)
+    eps : (N, B, A)        the policies' reparameterisation noise eps^k_b
+    z_extra : (L-1, B, Z)  the extra latents z^2..z^L of the ``nce`` estimator (D-62)
+    """
+
+    z: np.ndarray
+    eps: np.ndarray
+    z_extra: np.ndarray
+
+
+def check_batch(batch: Batch, dims: Dims, dtype) -> int:
+    """Validate shapes, dtypes and values of ``batch``; return the batch size B."""
+    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
+    check_float_array(batch.x, "batch.x", ndim=2, dtype=dtype)
+    B = batch.x.shape[0]
+    expected = {
+        "x": ((B, X), "BX"),
+        "obs": ((N, B, O), "NBO"),
+        "actions": ((N, B, A), "NBA"),
+        "rewards": ((N, B), "NB"),
+        "x_next": ((B, X), "BX"),
+        "obs_next": ((N, B, O), "NBO"),
+        "terminated": ((B,), "B"),
+    }
+    for name, (shape, letters) in expected.items():
+        arr = getattr(batch, name)
+        check_float_array(arr, f"batch.{name}", dtype=dtype)
+        check_shape(arr, f"batch.{name}", shape, letters)
+    if not np.all((batch.terminated == 0.0) | (batch.terminated == 1.0)):
+        raise ValueError("batch.terminated: expected values 0.0 or 1.0 (D-76)")
+    if np.any(np.abs(batch.actions) > 1.0):
+        raise ValueError("batch.actions: expected actions in [-1, 1] (notes 1.4 item 2)")
+    return B
+
+
+def check_noise(noise: Noise, dims: Dims, cfg: VM3ACConfig, batch_size: int) -> None:
+    """Validate the shapes and dtypes of ``noise`` for a batch of ``batch_size``."""
+    B, Z, L = batch_size, cfg.latent_dim, n_latents(cfg)
+    expected = {
+        "z": ((B, Z), "BZ"),
+        "eps": ((dims.n_agents, B, dims.act_dim), "NBA"),
+        "z_extra": ((L - 1, B, Z), "LBZ"),
+    }
+    for name, (shape, letters) in expected.items():
+        arr = getattr(noise, name)
+        check_float_array(arr, f"noise.{name}", dtype=cfg.dtype)
+        check_shape(arr, f"noise.{name}", shape, letters)
+
+
+def n_latents(cfg: VM3ACConfig) -> int:
+    """L, the number of latents per transition: 1, or ``n_latent_samples`` for ``nce``."""
+    return cfg.n_latent_samples if cfg.entropy_estimator == "nce" else 1
+
+
+# --------------------------------------------------------- specs and parameters
+def network_specs(dims: Dims, cfg: VM3ACConfig) -> dict[str, MLPSpec]:
+    """MLP specs of every network kind: ``policy``, ``qxi`` (iff ``cfg.uses_mi``), ``q``, ``v``.
+
+    Input widths: policy ``O + Z``; q_xi ``2 O + A + N``; centralized critics
+    ``X + N A`` (Q) and ``X`` (V); decentralized (I-SAC) ``O + A`` and ``O``.
+    """
+    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
+    h = tuple(cfg.hidden)
+    specs = {"policy": MLPSpec(O + cfg.latent_dim, h, 2 * A, "none")}  # [m, l_raw], D-67
+    if cfg.uses_mi:
+        specs["qxi"] = MLPSpec(2 * O + A + N, h, A, "tanh")  # D-69, notes 1.5 item 6
+    q_in, v_in = (X + N * A, X) if cfg.centralized else (O + A, O)  # D-68
+    specs["q"] = MLPSpec(q_in, h, 1, "none")
+    specs["v"] = MLPSpec(v_in, h, 1, "none")
+    return specs
+
+
+def _stack_sizes(dims: Dims) -> dict[str, int]:
+    """Networks per kind: N, except the twin critics (2N)."""
+    n = dims.n_agents
+    return {"policy": n, "qxi": n, "q": 2 * n, "v": n}
+
+
+def buffer_layouts(dims: Dims, cfg: VM3ACConfig) -> dict[str, dict[str, tuple[int, ...]]]:
+    """Names and shapes of the ``actor``, ``critic`` and ``target`` buffers (D-66)."""
+    specs, sizes = network_specs(dims, cfg), _stack_sizes(dims)
+    groups = {"actor": ("policy", "qxi"), "critic": ("q", "v"), "target": ("v",)}
+    layouts: dict[str, dict[str, tuple[int, ...]]] = {}
+    for buf, kinds in groups.items():
+        layouts[buf] = {
+            f"{kind}/{name}": shape
+            for kind in kinds
+            if kind in specs
+            for name, shape in specs[kind].param_shapes(sizes[kind]).items()
+        }
+    return layouts
+
+
+def init_networks(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> dict[str, FlatParams]:
+    """Initial ``actor``, ``critic`` and ``target`` buffers (D-03, D-66).
+
+    Draw order: policy, q_xi (if present), q (all 2N), v; then ``V_bar <- V``
+    (notes Sec. 0, "psi_bar <- psi at init").
+    """
+    specs, sizes = network_specs(dims, cfg), _stack_sizes(dims)
+    arrays = {}
+    for kind in ("policy", "qxi", "q", "v"):
+        if kind in specs:
+            params = mlp_init(rng, specs[kind], sizes[kind], np.dtype(cfg.dtype))
+            arrays.update({f"{kind}/{k}": v for k, v in params.items()})
+    layouts = buffer_layouts(dims, cfg)
+    out = {buf: FlatParams.from_arrays({k: arrays[k] for k in lay}) for buf, lay in layouts.items()}
+    return out
+
+
+def agent_slice(params: Mapping[str, np.ndarray], sl: slice) -> dict[str, np.ndarray]:
+    """The parameters of the stacked networks ``sl`` (views), e.g. critic 1 = ``slice(0, N)``."""
+    return {k: v[sl] for k, v in params.items()}
+
+
+# ------------------------------------------------------------ forward/backward
+def mlp_apply(
+    params: Mapping[str, np.ndarray], x: np.ndarray, out_act: str = "none"
+) -> tuple[np.ndarray, tuple]:
+    """:func:`vm3ac_ref.nn.mlp_forward` for the losses' inner loop (same maths, D-78).
+
+    ``x -> [Linear, ReLU]* -> Linear -> out_act`` with the bias and the
+    activations applied in place and no per-call validation (the public entry
+    points validate their inputs once).  ``x (n, M, I)`` may be a broadcast
+    view.  Returns ``y (n, M, O)`` and the cache ``(layer inputs and weights,
+    output, out_act)`` read by :func:`mlp_backward_partial`.
+    """
+    n_layers = mlp_n_layers(params)
+    layers = []
+    h = x
+    for k in range(n_layers):
+        W = params[f"W{k}"]
+        y = np.matmul(h, W)  # (n, M, H_k)
+        y += params[f"b{k}"]
+        if k < n_layers - 1:
+            np.maximum(y, 0.0, out=y)  # ReLU
+        elif out_act == "tanh":
+            np.tanh(y, out=y)
+        layers.append((h, W))
+        h = y
+    return h, (layers, h, out_act)
+
+
+def mlp_backward_partial(
+    dy: np.ndarray, cache: tuple, input_rows: np.ndarray | None = None, param_grads: bool = True
+) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
+    """Backward of :func:`mlp_apply` computing only what a loss needs (notes G1-G3).
+
+    ``input_rows (n, R)`` selects the input features whose gradient is
+    returned as ``dx (n, M, R)`` (e.g. agent i's own action columns of its
+    critic input); ``None`` skips the input gradient.  ``param_grads=False``
+    skips ``dW, db`` (the actor's pass through the frozen critics).  ``dy``
+    is never modified.  ReLU's subgradient at 0 is 0.
+    """
+    layers, y_out, out_act = cache
+    grads: dict[str, np.ndarray] = {}
+    d = tanh_backward(dy, y_out) if out_act == "tanh" else dy  # (n, M, O)
+    dx = None
+    for k in range(len(layers) - 1, -1, -1):
+        x, W = layers[k]
+        if param_grads:
+            grads[f"W{k}"] = np.matmul(x.transpose(0, 2, 1), d)  # (n, I_k, O_k)
+            ones = np.ones((1, 1, d.shape[1]), dtype=d.dtype)  # (1, 1, M)
+            grads[f"b{k}"] = np.matmul(ones, d)  # (n, 1, O_k): sum over M
+        if k > 0:
+            if d.shape[-1] == 1:  # a scalar head: an outer product, far faster than matmul
+                d = d * W.transpose(0, 2, 1)  # (n, M, I_k)
+            else:
+                d = np.matmul(d, W.transpose(0, 2, 1))  # (n, M, I_k)
+            np.multiply(d, x > 0, out=d)  # ReLU of layer k-1 (x is its output)
+        elif input_rows is not None:
+            rows_w = W[np.arange(W.shape[0])[:, None], input_rows]  # (n, R, O_0)
+            dx = np.matmul(d, rows_w.transpose(0, 2, 1))  # (n, M, R)
+    return dx, grads
+
+
+# --------------------------------------------------------------------- policy
+def latent_stack(noise: Noise) -> np.ndarray:
+    """``[z, z^2, ..., z^L]``: the generating latent first, then the extra ones; ``(L, B, Z)``."""
+    return np.concatenate([noise.z[None], noise.z_extra], axis=0)  # (L, B, Z)
+
+
+def policy_input(obs: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``[o^k, z]`` for every agent: ``obs (N, B, O)``, ``z (B, Z)`` shared or ``(N, B, Z)``.
+
+    Returns ``(N, B, O + Z)``; with ``Z = 0`` this is ``obs`` itself (copied).
+    """
+    n, b, _ = obs.shape
+    z_nb = np.broadcast_to(z, (n, b, z.shape[-1]))  # (N, B, Z)
+    return np.concatenate([obs, z_nb], axis=-1)  # (N, B, O + Z)
+
+
+def policy_forward(policy: Mapping[str, np.ndarray], inp: np.ndarray, cfg: VM3ACConfig):
+    """Gaussian head of pi^k before squashing (notes 1.4 item 2, D-05, D-67).
+
+    ``MLP_phi(inp) = [m, l_raw]``, ``l = l_min + (l_max - l_min)(tanh(l_raw) + 1)/2``.
+    Shapes: ``inp (N, M, O + Z)`` -> ``mu, log_std (N, M, A)``; returns
+    ``(mu, log_std, cache)``.
+    """
+    out, mlp_cache = mlp_apply(policy, inp, "none")  # (N, M, 2A)
+    a_dim = out.shape[-1] // 2
+    mu, raw = out[..., :a_dim], out[..., a_dim:]  # (N, M, A) each
+    log_std, clamp_cache = clamp_log_std(raw, cfg.log_std_min, cfg.log_std_max)
+    return mu, log_std, (mlp_cache, clamp_cache)
+
+
+def policy_backward(d_mu: np.ndarray, d_log_std: np.ndarray, cache) -> dict[str, np.ndarray]:
+    """Parameter gradients of :func:`policy_forward` given ``d_mu, d_log_std (N, M, A)``."""
+    mlp_cache, clamp_cache = cache
+    d_raw = clamp_log_std_backward(d_log_std, clamp_cache)  # (N, M, A)
+    d_out = np.concatenate([d_mu, d_raw], axis=-1)  # (N, M, 2A)
+    return mlp_backward_partial(d_out, mlp_cache, None, True)[1]
+
+
+# -------------------------------------------------------------------- critics
+def joint_actions(actions: np.ndarray) -> np.ndarray:
+    """``[a^1, ..., a^N]`` per transition: ``(N, B, A) -> (B, N A)`` in agent order (D-68)."""
+    n, b, a = actions.shape
+    return actions.transpose(1, 0, 2).reshape(b, n * a)  # (B, N A)
+
+
+def q_input(x: np.ndarray, obs: np.ndarray, actions: np.ndarray, centralized: bool) -> np.ndarray:
+    """Critic input of every agent: ``[x, a^1..a^N]`` or, for I-SAC, ``[o^i, a^i]`` (D-68).
+
+    Shapes: ``x (B, X)``, ``obs, actions (N, B, .)`` -> ``(B, X + N A)`` (one
+    input shared by every agent's critics) or ``(N, B, O + A)``.
+    """
+    if centralized:
+        return np.concatenate([x, joint_actions(actions)], axis=-1)  # (B, X + N A)
+    return np.concatenate([obs, actions], axis=-1)  # (N, B, O + A)
+
+
+def v_input(x: np.ndarray, obs: np.ndarray, centralized: bool) -> np.ndarray:
+    """Value input ``x (B, X)`` (shared) or, for I-SAC, ``o^i (N, B, O)``."""
+    return x if centralized else obs
+
+
+def stack_input(inp: np.ndarray, n_nets: int) -> np.ndarray:
+    """``(n_nets, B, I)`` input of a stack: a broadcast view of a shared ``(B, I)`` input,
+    or ``n_nets / N`` copies of a per-agent ``(N, B, I)`` input (the twin critics)."""
+    if inp.ndim == 2:
+        return np.broadcast_to(inp, (n_nets, *inp.shape))  # (n_nets, B, I)
+    reps = n_nets // inp.shape[0]
+    return inp if reps == 1 else np.concatenate([inp] * reps, axis=0)  # (n_nets, B, I)
+
+
+def scalar_forward(params: Mapping[str, np.ndarray], inp: np.ndarray):
+    """A stack of scalar heads (Q or V): ``inp (n, B, I)`` -> ``(values (n, B), cache)``."""
+    y, cache = mlp_apply(params, inp, "none")  # (n, B, 1)
+    return y[..., 0], cache
+
+
+def action_columns(dims: Dims, centralized: bool) -> np.ndarray:
+    """Column indices of ``a^i`` in agent i's critic input, ``(N, A)`` ints (D-68)."""
+    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
+    start = X + A * np.arange(N) if centralized else np.full(N, O)  # (N,)
+    return start[:, None] + np.arange(A)[None, :]  # (N, A)
+
+
+def actor_q_input(
+    x: np.ndarray, obs: np.ndarray, a_own: np.ndarray, a_sg: np.ndarray, centralized: bool
+) -> np.ndarray:
+    """Critic input of eq:loss_actor_va: ``[x, sg(a^1).., a^i(phi^i), .., sg(a^N)]`` for critic i.
+
+    Shapes: ``a_own, a_sg (N, B, A)`` -> ``(N, B, I)``; row ``i`` carries agent
+    i's live action and the other agents' stop-gradient actions (notes 1.5
+    item 5).  I-SAC: ``[o^i, a^i]``.
+    """
+    if not centralized:
+        return np.concatenate([obs, a_own], axis=-1)  # (N, B, O + A)
+    n, b, a = a_own.shape
+    joint = np.broadcast_to(a_sg.transpose(1, 0, 2), (n, b, n, a)).copy()  # (N, B, N, A)
+    joint[np.arange(n), :, np.arange(n)] = a_own  # own slot of row i <- a^i
+    x_n = np.broadcast_to(x, (n, *x.shape))  # (N, B, X)
+    return np.concatenate([x_n, joint.reshape(n, b, n * a)], axis=-1)  # (N, B, X + N A)
+
+
+# -------------------------------------------------------------- variational q
+def partner_index(n_agents: int) -> np.ndarray:
+    """``partners[i, m]``: the m-th partner ``j != i`` of agent i, ascending; ``(N, N-1)`` ints."""
+    m = np.arange(n_agents - 1)[None, :]  # (1, N-1)
+    i = np.arange(n_agents)[:, None]  # (N, 1)
+    return m + (m >= i)  # (N, N-1)
+
+
+def qxi_input(obs: np.ndarray, a_in: np.ndarray) -> np.ndarray:
+    """Inputs ``[o^i, o^j, a^i, onehot_N(j)]`` of mu_xi^i for every pair (i, j != i) (D-69).
+
+    The N-1 partners are stacked into the batch axis, partner-major:
+    row ``m B + b`` of agent i is partner ``partners[i, m]``, sample b.
+    Shapes: ``obs (N, B, O)``, ``a_in (N, B, A)`` -> ``(N, (N-1) B, 2 O + A + N)``.
+    """
+    n, b, o = obs.shape
+    partners = partner_index(n)  # (N, N-1)
+    o_i = np.broadcast_to(obs[:, None], (n, n - 1, b, o))  # (N, N-1, B, O)
+    o_j = obs[partners]  # (N, N-1, B, O)
+    a_i = np.broadcast_to(a_in[:, None], (n, n - 1, b, a_in.shape[-1]))  # (N, N-1, B, A)
+    e_j = np.eye(n, dtype=obs.dtype)[partners]  # (N, N-1, N)
+    e_j = np.broadcast_to(e_j[:, :, None], (n, n - 1, b, n))  # (N, N-1, B, N)
+    inp = np.concatenate([o_i, o_j, a_i, e_j], axis=-1)  # (N, N-1, B, 2O + A + N)
+    return inp.reshape(n, (n - 1) * b, inp.shape[-1])  # (N, (N-1) B, 2O + A + N)
+
+
+def qxi_action_rows(dims: Dims) -> np.ndarray:
+    """Rows of ``a^i`` in the q_xi input of every agent, ``(N, A)`` ints."""
+    rows = 2 * dims.obs_dim + np.arange(dims.act_dim)  # (A,)
+    return np.broadcast_to(rows, (dims.n_agents, dims.act_dim))  # (N, A)

@@ -1,0 +1,585 @@
+"""The training loop of Algorithm 1 (Appendix C), checkpoints and exact resume.
+
+Per environment step (decision D-64 for the schedule):
+
+1. at an episode start, ``env.reset(seed)`` with the seed drawn from the
+   environment stream;
+2. the action: uniform on [-1, 1] during the first ``warmup_steps`` steps,
+   then ``a^i_t ~ pi^i(. | o^i_t, z_t)`` with one fresh shared
+   ``z_t ~ N(0, I)`` per step (L = 1, Algorithm 1);
+3. the transition ``(x, o, a, r, x', o', terminated, truncated)`` is stored;
+4. after ``warmup_steps`` steps, every ``update_every`` steps,
+   ``updates_per_block`` gradient steps (``update.update_step``, whose Polyak
+   update runs per step when ``target_update = "per_step"``);
+5. at an episode end, ``polyak_targets`` when ``target_update = "per_episode"``
+   (Algorithm 1's placement, D-96);
+6. every ``eval_every`` steps, decentralized execution
+   (:mod:`vm3ac_ref.evaluate`); every ``checkpoint_every`` steps and at the
+   end, a checkpoint.
+
+Randomness (design.md): one root seed; the streams of ``STREAMS`` are its
+``SeedSequence`` children, one per consumer, so changing how one consumer
+draws never shifts another's numbers (D-94).  A checkpoint holds every
+generator's state, the networks and Adam moments, the replay buffer, the
+counters and the current episode's reset seed and actions: resuming replays
+that episode's actions from its reset (the environments are deterministic
+given the seed; the replay checks it) and then continues bitwise as if never
+stopped (D-95).  A non-finite observation, reward or loss stops training
+with a ``FloatingPointError`` naming the quantity, the step and the agent;
+the last checkpoint written before it is left as it was.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+import vm3ac_ref
+from vm3ac_ref.buffer import ReplayBuffer
+from vm3ac_ref.config import RunConfig
+from vm3ac_ref.envs.registry import env_names, make_array_env
+from vm3ac_ref.evaluate import (
+    ENV_SEED_HIGH,
+    EvalResult,
+    child_seed,
+    evaluate_policy,
+    execution_seeds,
+    raise_if_nonfinite,
+)
+from vm3ac_ref.io import (
+    from_json_array,
+    json_array,
+    read_npz,
+    write_csv,
+    write_json,
+    write_npz,
+)
+from vm3ac_ref.networks import Dims
+from vm3ac_ref.update import (
+    TrainState,
+    init_state,
+    policy_act,
+    polyak_targets,
+    sample_noise,
+    state_from_arrays,
+    state_to_arrays,
+    update_step,
+)
+
+# D-94: the root seed's SeedSequence children, by index.  New consumers are
+# appended, never inserted, so existing streams keep their numbers.
+STREAMS = ("env", "explore", "latent", "replay", "init", "eval", "update")
+# The streams that are live generators during training (init is used once,
+# eval is a pure function of the evaluation number, D-93).
+GENERATOR_STREAMS = ("env", "explore", "latent", "replay", "update")
+LOSS_KEYS = ("loss_v", "loss_q", "loss_actor", "entropy", "log_q")
+EVAL_HEADER = ("step", "wall_time", "return_mean", "return_std", *LOSS_KEYS)
+CHECKPOINT = "checkpoint.npz"
+CONFIG = "config.json"
+EVALS = "evals.csv"
+CHECKPOINT_FORMAT = 1
+# Minimum seconds between two progress lines on stderr.
+PROGRESS_INTERVAL = 5.0
+
+EnvFactory = Callable[[RunConfig], object]
+
+
+def stream_seed(seed: int, name: str) -> np.random.SeedSequence:
+    """The root seed's child for consumer ``name`` (one of ``STREAMS``), D-94."""
+    if name not in STREAMS:
+        raise ValueError(f"stream: expected one of {STREAMS}, got {name!r}")
+    return child_seed(np.random.SeedSequence(int(seed)), STREAMS.index(name))
+
+
+def default_env_factory(config: RunConfig):
+    """``make_array_env(config.train.env)`` from the environment registry."""
+    return make_array_env(config.train.env)
+
+
+def check_env_name(name: str) -> None:
+    """Raise ValueError unless ``name`` can name an environment of the registry.
+
+    Registered and short names are checked here; a ``"module:attr"`` factory
+    or a PettingZoo id is checked when it is built, still before any output.
+    """
+    names = tuple(env_names())
+    if name not in names and ":" not in name and "/" not in name:
+        raise ValueError(
+            f"TrainConfig.env: unknown environment {name!r}; expected one of {names}, "
+            "a 'module:attr' ParallelEnv factory or a PettingZoo registry id"
+        )
+
+
+def env_dims(env) -> Dims:
+    """N, O, A, X of an ArrayEnv."""
+    return Dims(
+        n_agents=int(env.n_agents),
+        obs_dim=int(env.obs_dim),
+        act_dim=int(env.act_dim),
+        x_dim=int(env.x_dim),
+    )
+
+
+# ---------------------------------------------------------------------- run state
+@dataclass
+class Episode:
+    """The episode in progress: its reset seed, actions so far (for replay, D-95), o_t, x_t."""
+
+    seed: int
+    obs: np.ndarray
+    x: np.ndarray
+    actions: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
+class Run:
+    """Everything a training run holds; a checkpoint is exactly this, serialized."""
+
+    config: RunConfig
+    dims: Dims
+    state: TrainState
+    buffer: ReplayBuffer
+    rngs: dict[str, np.random.Generator]
+    step: int = 0
+    episodes: int = 0
+    episode: Episode | None = None
+    loss_sums: np.ndarray = field(default_factory=lambda: np.zeros(len(LOSS_KEYS)))
+    loss_count: int = 0
+    evals: list[list[float]] = field(default_factory=list)
+    wall_before: float = 0.0
+    started: float = field(default_factory=time.monotonic)
+    checkpoint_step: int | None = None
+
+    @property
+    def wall_time(self) -> float:
+        """Seconds of training so far, over every session of the run."""
+        return self.wall_before + (time.monotonic() - self.started)
+
+
+def new_run(config: RunConfig, dims: Dims) -> Run:
+    """A fresh run: networks from the init stream, an empty buffer, generators at their seeds."""
+    seed = config.train.seed
+    state = init_state(np.random.default_rng(stream_seed(seed, "init")), dims, config.algo)
+    buffer = ReplayBuffer(config.train.buffer_size, dims, config.algo.dtype)
+    rngs = {k: np.random.default_rng(stream_seed(seed, k)) for k in GENERATOR_STREAMS}
+    return Run(config=config, dims=dims, state=state, buffer=buffer, rngs=rngs)
+
+
+# --------------------------------------------------------------------- one step
+def choose_action(run: Run, obs: np.ndarray) -> np.ndarray:
+    """``a_t (N, A)``: uniform during warm-up (D-64), else the policy with a fresh shared z_t."""
+    N, A, dtype = run.dims.n_agents, run.dims.act_dim, np.dtype(run.config.algo.dtype)
+    explore = run.rngs["explore"]
+    if run.step < run.config.train.warmup_steps:  # D-64
+        return explore.uniform(-1.0, 1.0, size=(N, A)).astype(dtype)  # (N, A)
+    z = run.rngs["latent"].standard_normal((1, run.config.algo.latent_dim), dtype=dtype)  # (1, Z)
+    eps = explore.standard_normal((N, 1, A), dtype=dtype)  # (N, 1, A)
+    o = np.asarray(obs, dtype=dtype)[:, None, :]  # (N, 1, O)
+    return policy_act(run.state.params["actor"], o, z, eps, run.config.algo, run.dims)[:, 0]
+
+
+def start_episode(run: Run, env) -> None:
+    """Reset the environment with a seed from the environment stream."""
+    seed = int(run.rngs["env"].integers(0, ENV_SEED_HIGH))  # D-94
+    obs, x = env.reset(seed=seed)
+    raise_if_nonfinite(obs, "observation", run.step, env.agents)
+    raise_if_nonfinite(x, "centralized input x", run.step, env.agents)
+    run.episode = Episode(seed=seed, obs=np.asarray(obs), x=np.asarray(x))
+
+
+def env_step(run: Run, env) -> bool:
+    """Act, step the environment, store the transition; return whether the episode ended."""
+    if run.episode is None:
+        start_episode(run, env)
+    ep = run.episode
+    action = choose_action(run, ep.obs)  # (N, A)
+    res = env.step(action)
+    step = run.step + 1
+    for values, what in ((res.obs, "observation"), (res.rewards, "reward")):
+        raise_if_nonfinite(values, what, step, env.agents)
+    raise_if_nonfinite(res.x, "centralized input x", step, env.agents)
+    run.buffer.add(ep.x, ep.obs, action, res.rewards, res.x, res.obs, res.terminated, res.truncated)
+    run.step = step
+    ep.actions.append(action)
+    ep.obs, ep.x = np.asarray(res.obs), np.asarray(res.x)
+    return bool(res.terminated or res.truncated)
+
+
+def update_block(run: Run) -> None:
+    """``updates_per_block`` gradient steps, each on a fresh minibatch and fresh noise."""
+    cfg, B = run.config.algo, run.config.algo.batch_size
+    for _ in range(run.config.train.updates_per_block):
+        batch = run.buffer.sample(run.rngs["replay"], B)
+        noise = sample_noise(run.rngs["update"], B, run.dims, cfg)
+        try:
+            run.state, info = update_step(run.state, batch, noise, cfg, run.dims)
+        except FloatingPointError as e:
+            raise FloatingPointError(
+                f"at step {run.step}, update {run.state.n_updates}: {e}"
+            ) from None
+        run.loss_sums += np.array([info[k] for k in LOSS_KEYS], dtype=np.float64)
+        run.loss_count += 1
+
+
+def advance(run: Run, env) -> None:
+    """One environment step and what follows it: updates, episode end (Algorithm 1, D-64)."""
+    done = env_step(run, env)
+    t = run.config.train
+    if run.step >= max(t.warmup_steps, 1) and run.step % t.update_every == 0:  # D-64
+        update_block(run)
+    if done:
+        if run.config.algo.target_update == "per_episode" and run.state.n_updates > 0:
+            run.state = polyak_targets(run.state, run.config.algo)  # D-96
+        run.episodes += 1
+        run.episode = None
+
+
+# ------------------------------------------------------------------- evaluation
+def evaluate_actor(
+    config: RunConfig,
+    dims: Dims,
+    actor,
+    env,
+    phase: int,
+    episodes: int | None = None,
+    exec_z: str | None = None,
+    eval_action: str | None = None,
+) -> EvalResult:
+    """Decentralized execution of ``actor`` as the run's evaluation number ``phase`` (D-93).
+
+    ``episodes``, ``exec_z`` and ``eval_action`` default to the run's
+    ``eval_episodes``, ``exec_z`` and ``eval_action``.
+    """
+    t = config.train
+    seeds = execution_seeds(stream_seed(t.seed, "eval"), phase, dims.n_agents)
+    return evaluate_policy(
+        env,
+        actor,
+        config.algo,
+        dims,
+        seeds,
+        t.eval_episodes if episodes is None else episodes,
+        exec_z or t.exec_z,
+        eval_action or t.eval_action,
+    )
+
+
+def record_evaluation(run: Run, env, out: Path) -> None:
+    """Evaluate, append a row (mean losses since the last row) and rewrite evals.csv."""
+    phase = len(run.evals)  # evaluation k is execution phase k (D-93)
+    res = evaluate_actor(run.config, run.dims, run.state.params["actor"], env, phase)
+    if run.loss_count:
+        losses = run.loss_sums / run.loss_count  # (5,) means since the previous row
+    else:
+        losses = np.full(len(LOSS_KEYS), np.nan)  # no gradient step yet (D-97)
+    run.evals.append([run.step, run.wall_time, res.mean, res.std, *losses.tolist()])
+    run.loss_sums = np.zeros(len(LOSS_KEYS))
+    run.loss_count = 0
+    write_csv(out / EVALS, EVAL_HEADER, [[int(r[0]), *r[1:]] for r in run.evals])
+
+
+# ------------------------------------------------------------------ checkpoints
+def run_to_arrays(run: Run) -> dict[str, np.ndarray]:
+    """The checkpoint of ``run``: every array, plus JSON metadata in ``meta``."""
+    arrays = {f"state/{k}": v for k, v in state_to_arrays(run.state).items()}
+    arrays |= {f"buffer/{k}": v for k, v in run.buffer.to_arrays().items()}
+    ep = run.episode
+    if ep is not None:
+        N, A = run.dims.n_agents, run.dims.act_dim
+        acts = np.stack(ep.actions) if ep.actions else np.zeros((0, N, A))  # (T, N, A)
+        arrays |= {"episode/actions": acts, "episode/obs": ep.obs, "episode/x": ep.x}
+    arrays["evals"] = np.array(run.evals, dtype=np.float64).reshape(-1, len(EVAL_HEADER))
+    arrays["loss_sums"] = run.loss_sums.copy()
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "version": vm3ac_ref.__version__,
+        "config": run.config.to_dict(),
+        "dims": [run.dims.n_agents, run.dims.obs_dim, run.dims.act_dim, run.dims.x_dim],
+        "step": run.step,
+        "episodes": run.episodes,
+        "loss_count": run.loss_count,
+        "wall_time": run.wall_time,
+        "episode": None if ep is None else {"seed": ep.seed},
+        "rngs": {k: g.bit_generator.state for k, g in run.rngs.items()},
+    }
+    arrays["meta"] = json_array(meta)
+    return arrays
+
+
+def save_checkpoint(run: Run, out: Path) -> None:
+    """Write ``checkpoint.npz`` atomically (io.write_npz)."""
+    write_npz(out / CHECKPOINT, run_to_arrays(run))
+    run.checkpoint_step = run.step
+
+
+def _generator(state: dict) -> np.random.Generator:
+    """A Generator whose bit generator is restored to ``state``."""
+    bits = getattr(np.random, state["bit_generator"])()
+    bits.state = state
+    return np.random.Generator(bits)
+
+
+def replay_episode(run: Run, env, arrays: dict, meta: dict) -> None:
+    """Rebuild the environment state of the episode in progress by replaying its actions (D-95)."""
+    if meta["episode"] is None:
+        run.episode = None
+        return
+    seed, actions = int(meta["episode"]["seed"]), arrays["episode/actions"]  # (T, N, A)
+    obs, x = env.reset(seed=seed)
+    for a in actions:  # D-95: the environment is deterministic given its reset seed
+        res = env.step(a)
+        obs, x = res.obs, res.x
+    if not (np.array_equal(obs, arrays["episode/obs"]) and np.array_equal(x, arrays["episode/x"])):
+        raise RuntimeError(
+            f"resume: replaying the current episode (reset seed {seed}, {len(actions)} actions) "
+            "did not reproduce the saved observations; the environment is not deterministic "
+            "given its seed, so this run cannot be resumed exactly"
+        )
+    run.episode = Episode(seed=seed, obs=np.asarray(obs), x=np.asarray(x), actions=list(actions))
+
+
+def _prefixed(arrays: dict, prefix: str) -> dict[str, np.ndarray]:
+    """The entries ``prefix/<name>`` of ``arrays``, keyed by ``<name>``."""
+    head = prefix + "/"
+    return {k[len(head) :]: v for k, v in arrays.items() if k.startswith(head)}
+
+
+def run_from_arrays(arrays: dict, config: RunConfig, env) -> Run:
+    """Inverse of :func:`run_to_arrays`, with the environment brought to the saved step."""
+    meta = from_json_array(arrays["meta"])
+    if meta["format"] != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint format {meta['format']}, expected {CHECKPOINT_FORMAT}")
+    dims = env_dims(env)
+    if list(meta["dims"]) != [dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim]:
+        raise ValueError(f"checkpoint dims {meta['dims']} differ from the environment's {dims}")
+    run = Run(
+        config=config,
+        dims=dims,
+        state=state_from_arrays(_prefixed(arrays, "state"), dims, config.algo),
+        buffer=ReplayBuffer.from_arrays(_prefixed(arrays, "buffer"), dims, config.algo.dtype),
+        rngs={k: _generator(s) for k, s in meta["rngs"].items()},
+        step=int(meta["step"]),
+        episodes=int(meta["episodes"]),
+        loss_sums=np.array(arrays["loss_sums"], dtype=np.float64),
+        loss_count=int(meta["loss_count"]),
+        evals=[list(r) for r in arrays["evals"].tolist()],
+        wall_before=float(meta["wall_time"]),
+    )
+    replay_episode(run, env, arrays, meta)
+    run.checkpoint_step = run.step
+    return run
+
+
+# ------------------------------------------------------------------- the loop
+class Progress:
+    """A progress line on stderr (steps, steps/s, last evaluation return, ETA), rate-limited."""
+
+    def __init__(self, run: Run, enabled: bool, stream=None, interval: float | None = None):
+        self.enabled, self.stream = enabled, stream
+        self.interval = PROGRESS_INTERVAL if interval is None else interval
+        self.t0 = self.last = time.monotonic()
+        self.step0 = run.step
+
+    def line(self, run: Run, now: float) -> str:
+        """The progress line for ``run`` at monotonic time ``now``."""
+        total = run.config.train.total_steps
+        rate = (run.step - self.step0) / max(now - self.t0, 1e-9)
+        eta = (total - run.step) / rate if rate > 0 else float("inf")
+        last = f"{run.evals[-1][2]:.3f}" if run.evals else "n/a"
+        return (
+            f"step {run.step}/{total} | {rate:.1f} steps/s | last eval return {last} "
+            f"| ETA {_duration(eta)}"
+        )
+
+    def update(self, run: Run) -> None:
+        """Print the line if enabled and at least ``interval`` seconds passed since the last."""
+        now = time.monotonic()
+        if self.enabled and now - self.last >= self.interval:
+            print(self.line(run, now), file=self.stream or sys.stderr, flush=True)
+            self.last = now
+
+
+def _duration(seconds: float) -> str:
+    """``h:mm:ss`` (or ``?`` when unknown)."""
+    if not np.isfinite(seconds):
+        return "?"
+    s = round(seconds)
+    return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+
+def run_loop(run: Run, env, eval_env, out: Path, progress: bool = False) -> Run:
+    """Advance ``run`` to ``total_steps`` with evaluations and checkpoints (module docstring).
+
+    Evaluations happen at the multiples of ``eval_every`` only (D-97), so a
+    resumed run evaluates at the same steps, with the same seeds, as an
+    uninterrupted one.  A ``FloatingPointError`` is re-raised naming the
+    checkpoint that is kept.
+    """
+    t = run.config.train
+    report = Progress(run, progress)
+    try:
+        while run.step < t.total_steps:
+            advance(run, env)
+            if run.step % t.eval_every == 0:  # D-97
+                record_evaluation(run, eval_env, out)
+            if t.checkpoint_every and run.step % t.checkpoint_every == 0:
+                save_checkpoint(run, out)
+            report.update(run)
+    except FloatingPointError as e:
+        if run.checkpoint_step is None:
+            kept = "no checkpoint had been written"
+        else:
+            kept = f"the last good checkpoint (step {run.checkpoint_step}) is kept in {out}"
+        raise FloatingPointError(f"training stopped: {e}; {kept}") from None
+    save_checkpoint(run, out)
+    return run
+
+
+def write_config(run: Run, out: Path) -> None:
+    """``config.json``: the resolved RunConfig, the seed and the package version."""
+    doc = run.config.to_dict()
+    doc |= {"seed": run.config.train.seed, "version": vm3ac_ref.__version__}
+    write_json(out / CONFIG, doc)
+
+
+def train(
+    config: RunConfig,
+    out_dir,
+    env_factory: EnvFactory | None = None,
+    progress: bool = False,
+) -> Run:
+    """Train a new run into ``out_dir`` (created; must not hold a run already).
+
+    Everything is validated before any work: ``config`` must be a RunConfig
+    (build it with :func:`vm3ac_ref.config.resolve_config`), its environment
+    must be registered (unless ``env_factory`` is given), and ``out_dir``
+    must not contain a checkpoint or config.  ``env_factory(config)`` builds
+    an ArrayEnv (the registry's ``make_array_env`` by default).
+    """
+    if not isinstance(config, RunConfig):
+        raise ValueError(f"config: expected a RunConfig, got {type(config).__name__}")
+    if env_factory is None:
+        check_env_name(config.train.env)
+    out = Path(out_dir)
+    for name in (CHECKPOINT, CONFIG):
+        if (out / name).exists():
+            raise ValueError(f"out_dir: {out / name} exists; resume the run or choose another")
+    factory = env_factory or default_env_factory
+    with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):
+        env, eval_env = factory(config), factory(config)
+        try:
+            run = new_run(config, env_dims(env))
+            out.mkdir(parents=True, exist_ok=True)
+            write_config(run, out)
+            return run_loop(run, env, eval_env, out, progress)
+        finally:
+            env.close()
+            eval_env.close()
+
+
+def with_total_steps(config: RunConfig, total_steps: int | None) -> RunConfig:
+    """``config`` with ``total_steps`` replaced (validated), or unchanged for ``None``."""
+    if total_steps is None:
+        return config
+    if isinstance(total_steps, bool) or not isinstance(total_steps, int | np.integer):
+        raise ValueError(f"total_steps: expected an int, got {total_steps!r}")
+    train_cfg = dataclasses.replace(config.train, total_steps=int(total_steps))  # D-98
+    return RunConfig(config.algo, train_cfg)
+
+
+def read_checkpoint(out_dir) -> tuple[dict[str, np.ndarray], RunConfig]:
+    """The arrays of ``out_dir/checkpoint.npz`` and the RunConfig saved in them."""
+    out = Path(out_dir)
+    if not (out / CHECKPOINT).is_file():
+        raise ValueError(f"no {CHECKPOINT} in {out}")
+    arrays = read_npz(out / CHECKPOINT)
+    return arrays, RunConfig.from_dict(from_json_array(arrays["meta"])["config"])
+
+
+def resume(
+    out_dir,
+    total_steps: int | None = None,
+    env_factory: EnvFactory | None = None,
+    progress: bool = False,
+) -> Run:
+    """Continue the run in ``out_dir`` from its checkpoint up to ``total_steps`` (D-95).
+
+    The configuration is the checkpoint's; ``total_steps`` may replace its
+    budget, the only field a resume may change, since any other change would
+    break exact continuation (D-98).
+    """
+    out = Path(out_dir)
+    arrays, saved = read_checkpoint(out)
+    config = with_total_steps(saved, total_steps)
+    factory = env_factory or default_env_factory
+    with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):
+        env, eval_env = factory(config), factory(config)
+        try:
+            run = run_from_arrays(arrays, config, env)
+            write_config(run, out)
+            return run_loop(run, env, eval_env, out, progress)
+        finally:
+            env.close()
+            eval_env.close()
+
+
+# ----------------------------------------------------------- saved policies
+@dataclass(frozen=True)
+class SavedPolicy:
+    """The policies of a checkpoint, for evaluation (no environment replay needed)."""
+
+    config: RunConfig
+    dims: Dims
+    state: TrainState
+    step: int
+    n_evals: int
+
+
+def load_policy(out_dir) -> SavedPolicy:
+    """Read ``out_dir/checkpoint.npz`` into a :class:`SavedPolicy`."""
+    arrays, config = read_checkpoint(out_dir)
+    meta = from_json_array(arrays["meta"])
+    dims = Dims(*(int(d) for d in meta["dims"]))
+    state = state_from_arrays(_prefixed(arrays, "state"), dims, config.algo)
+    return SavedPolicy(config, dims, state, int(meta["step"]), int(arrays["evals"].shape[0]))
+
+
+def evaluate_saved(
+    out_dir,
+    episodes: int | None = None,
+    exec_z: str | None = None,
+    eval_action: str | None = None,
+    phase: int | None = None,
+    env_factory: EnvFactory | None = None,
+) -> tuple[SavedPolicy, EvalResult, int]:
+    """Evaluate the checkpoint of ``out_dir``: ``(policy, result, phase)``.
+
+    ``phase`` defaults to the number of the run's last evaluation, so with
+    the run's own settings the result reproduces the last row of evals.csv
+    when the checkpoint was written at that step (D-93).
+    """
+    saved = load_policy(out_dir)
+    if phase is None:
+        phase = max(saved.n_evals - 1, 0)
+    factory = env_factory or default_env_factory
+    with threadpool_limits(limits=saved.config.train.blas_threads, user_api="blas"):
+        env = factory(saved.config)
+        try:
+            if env_dims(env) != saved.dims:
+                raise ValueError(
+                    f"evaluate: environment dims {env_dims(env)} != saved {saved.dims}"
+                )
+            actor = saved.state.params["actor"]
+            res = evaluate_actor(
+                saved.config, saved.dims, actor, env, phase, episodes, exec_z, eval_action
+            )
+        finally:
+            env.close()
+    return saved, res, phase

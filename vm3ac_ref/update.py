@@ -1,0 +1,271 @@
+"""One VM3-AC gradient step for all agents at once (Sec. 4.1, Algorithm 1, notes 1.4 items 8-9).
+
+Order (notes 1.4 item 9): from ONE parameter snapshot compute the actor loss
+(eq:loss_actor_va with eq:qxiiij), the V target and loss (eq:practical_value)
+and the critic targets and losses (eq:loss_critic1/2); then one Adam step on
+each optimizer's flat buffer (``actor`` = policies and q_xi, ``critic`` =
+twin Q and V, D-66); then the Polyak update of ``V_bar`` if
+``cfg.target_update == "per_step"`` (D-63).  The algorithms of the paper's
+comparison are switches of this one path (``cfg.algo``, design.md).
+
+States are immutable values: every function returns new arrays and never
+modifies its inputs.  Randomness enters only through :class:`Noise`, drawn by
+:func:`sample_noise` from an explicit Generator, so a step is a deterministic
+function of ``(state, batch, noise)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref.config import VM3ACConfig
+from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.losses import actor_loss, critic_loss, critic_target, value_loss, value_target
+from vm3ac_ref.networks import (
+    Batch,
+    Dims,
+    Noise,
+    buffer_layouts,
+    check_batch,
+    check_noise,
+    init_networks,
+    n_latents,
+    policy_forward,
+    policy_input,
+    q_input,
+    scalar_forward,
+    stack_input,
+    v_input,
+)
+from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_step, polyak_update
+
+__all__ = [
+    "Batch",
+    "Dims",
+    "Noise",
+    "TrainState",
+    "compute_gradients",
+    "init_state",
+    "policy_act",
+    "polyak_targets",
+    "sample_noise",
+    "state_from_arrays",
+    "state_to_arrays",
+    "update_step",
+]
+
+OPTIMIZERS = ("actor", "critic")
+
+
+@dataclass(frozen=True)
+class TrainState:
+    """Everything an update step reads and writes.
+
+    Attributes
+    ----------
+    params : dict[str, FlatParams]
+        ``"actor"`` (``policy/*``, ``qxi/*``) and ``"critic"`` (``q/*``, ``v/*``).
+    target : FlatParams
+        The target value nets ``V_bar`` (``v/*``).
+    adam : dict[str, AdamState]
+        One Adam state per key of ``params``.
+    n_updates : int
+        Gradient steps taken.
+    """
+
+    params: dict[str, FlatParams]
+    target: FlatParams
+    adam: dict[str, AdamState]
+    n_updates: int
+
+
+def init_state(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> TrainState:
+    """Initial networks (D-03, D-66), ``V_bar = V``, zero Adam moments."""
+    bufs = init_networks(rng, dims, cfg)
+    params = {k: bufs[k] for k in OPTIMIZERS}
+    return TrainState(params, bufs["target"], {k: adam_init(params[k].flat) for k in params}, 0)
+
+
+def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: VM3ACConfig) -> Noise:
+    """The noise of one step (notes 1.4 item 1, D-73): ``z (B, Z)``, ``eps (N, B, A)``, ``z_extra``.
+
+    Drawn in this order as float64 standard normals and stored in
+    ``cfg.dtype``; ``z_extra (L-1, B, Z)`` is empty unless ``nce`` (D-62).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected numpy.random.Generator, got {type(rng).__name__}")
+    if int(batch_size) < 1:
+        raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
+    B, Z, dt = int(batch_size), cfg.latent_dim, np.dtype(cfg.dtype)
+    z = rng.standard_normal((B, Z)).astype(dt)  # (B, Z)
+    eps = rng.standard_normal((dims.n_agents, B, dims.act_dim)).astype(dt)  # (N, B, A)
+    z_extra = rng.standard_normal((n_latents(cfg) - 1, B, Z)).astype(dt)  # (L-1, B, Z)
+    return Noise(z, eps, z_extra)
+
+
+# --------------------------------------------------------------- gradients
+def _flatten(layout: FlatParams, grads: Mapping[str, np.ndarray]) -> FlatParams:
+    """Gradients ``{name: array}`` covering every tensor of ``layout`` as one flat buffer."""
+    if set(grads) != set(layout.names()):
+        raise ValueError(f"gradients {sorted(grads)} do not cover the buffer {layout.names()}")
+    flat = np.concatenate([grads[k].ravel() for k in layout.names()])  # (P,)
+    return layout.with_flat(flat)
+
+
+def _raise_if_nonfinite(name: str, values: np.ndarray) -> None:
+    """FloatingPointError naming ``name`` and the first agent (last axis) whose value is not finite."""
+    bad = ~np.isfinite(values)
+    if np.any(bad):
+        agent = int(np.argwhere(bad)[0][-1])
+        raise FloatingPointError(f"{name} is not finite for agent {agent}: {values}")
+
+
+def _check_gradients(buf: str, grads: FlatParams, n_agents: int) -> None:
+    for name in grads.names():
+        g = grads[name]
+        if not np.all(np.isfinite(g)):
+            agent = int(np.argwhere(~np.isfinite(g))[0][0]) % n_agents  # twin q: (k-1) N + i
+            raise FloatingPointError(f"gradient {buf}/{name} is not finite for agent {agent}")
+
+
+def compute_gradients(
+    state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
+) -> tuple[dict[str, FlatParams], dict[str, np.ndarray]]:
+    """All losses and gradients of one step from one parameter snapshot (notes 1.4 item 9).
+
+    Returns ``(grads, losses)``: ``grads["actor"], grads["critic"]`` flat like
+    ``state.params``; ``losses`` holds ``loss_actor (N,)``, ``loss_v (N,)``,
+    ``loss_q (2, N)``, ``log_pi (N, B)``, ``mi (N, B)``, ``v_hat (N, B)``, ``q_hat (N, B)``.
+    Raises FloatingPointError naming the quantity and agent of a non-finite loss.
+    """
+    actor, critic = state.params["actor"], state.params["critic"]
+    N, cen = dims.n_agents, cfg.centralized
+    c = cfg.mi_coefficient(N)
+    with np.errstate(all="ignore"):  # overflow is reported below, by name (D-74)
+        loss_pi, g_actor, aux = actor_loss(actor, critic, batch.obs, batch.x, noise, cfg, dims)
+        v_hat = value_target(aux.q1, aux.q2, aux.log_pi, aux.mi, cfg.temperature, c)  # (N, B)
+        loss_v, g_v = value_loss(critic.group("v"), v_input(batch.x, batch.obs, cen), v_hat)
+        v_next_in = stack_input(v_input(batch.x_next, batch.obs_next, cen), N)  # (N, B, .)
+        v_next, _ = scalar_forward(state.target.group("v"), v_next_in)  # (N, B)
+        q_hat = critic_target(batch.rewards, batch.terminated, v_next, cfg.gamma)  # (N, B)
+        q_in = q_input(batch.x, batch.obs, batch.actions, cen)
+        loss_q, g_q = critic_loss(critic.group("q"), q_in, q_hat)
+    losses = {"loss_actor": loss_pi, "loss_v": loss_v, "loss_q": loss_q}
+    for name, value in losses.items():
+        _raise_if_nonfinite(name, value)
+    g_critic = {f"q/{k}": v for k, v in g_q.items()} | {f"v/{k}": v for k, v in g_v.items()}
+    grads = {"actor": _flatten(actor, g_actor), "critic": _flatten(critic, g_critic)}
+    for buf, g in grads.items():
+        _check_gradients(buf, g, N)
+    losses.update(log_pi=aux.log_pi, mi=aux.mi, v_hat=v_hat, q_hat=q_hat)
+    return grads, losses
+
+
+# -------------------------------------------------------------------- step
+def polyak_targets(state: TrainState, cfg: VM3ACConfig) -> TrainState:
+    """``psi_bar <- tau psi + (1 - tau) psi_bar`` for every agent (notes 1.4 item 8); a new state."""
+    critic = state.params["critic"]
+    v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, same layout as the target
+    new_target = state.target.with_flat(polyak_update(state.target.flat, v_now, cfg.tau))
+    return TrainState(state.params, new_target, state.adam, state.n_updates)
+
+
+def update_step(
+    state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
+) -> tuple[TrainState, dict[str, float]]:
+    """One gradient step for every agent (Algorithm 1's inner loop, notes 1.4 items 8-9).
+
+    Gradients from one snapshot (:func:`compute_gradients`), Adam on each
+    flat buffer (D-04), then Polyak of ``V_bar`` iff ``target_update ==
+    "per_step"`` (D-63).  ``info`` holds means over agents (and critics):
+    ``loss_v``, ``loss_q``, ``loss_actor``, ``entropy`` (``-mean log pi``),
+    ``log_q`` (``mean M^i``), ``v_hat``, ``q_hat``.
+    """
+    B = check_batch(batch, dims, cfg.dtype)
+    check_noise(noise, dims, cfg, B)
+    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
+    adam_cfg = AdamConfig(lr=cfg.lr)
+    params, adam = {}, {}
+    for k in OPTIMIZERS:  # the two optimizers, not agents
+        new_flat, adam[k] = adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
+        params[k] = state.params[k].with_flat(new_flat)
+    new = TrainState(params, state.target, adam, state.n_updates + 1)
+    if cfg.target_update == "per_step":
+        new = polyak_targets(new, cfg)
+    info = {k: float(np.mean(losses[k])) for k in ("loss_v", "loss_q", "loss_actor")}
+    info.update(entropy=-float(np.mean(losses["log_pi"])), log_q=float(np.mean(losses["mi"])))
+    info.update(v_hat=float(np.mean(losses["v_hat"])), q_hat=float(np.mean(losses["q_hat"])))
+    return new, info
+
+
+# --------------------------------------------------------------- execution
+def policy_act(
+    actor: FlatParams,
+    obs: np.ndarray,
+    z: np.ndarray,
+    eps: np.ndarray,
+    cfg: VM3ACConfig,
+    dims: Dims,
+    mean: bool = False,
+) -> np.ndarray:
+    """Decentralised actions ``a^k = tanh(m_k + exp(l_k) eps^k)`` at ``[o^k, z]`` (Sec. 4.2).
+
+    ``z (B, Z)`` is one latent shared by all agents; ``z (N, B, Z)`` gives each
+    agent its own (execution with independent seeds, D-77).  ``mean=True``
+    returns ``tanh(m_k)``.  Shapes: ``obs (N, B, O)``, ``eps (N, B, A)`` ->
+    ``(N, B, A)`` in (-1, 1).
+    """
+    N, O, A, Z = dims.n_agents, dims.obs_dim, dims.act_dim, cfg.latent_dim
+    check_float_array(obs, "obs", ndim=3, dtype=cfg.dtype)
+    check_shape(obs, "obs", (N, None, O), "NBO")
+    B = obs.shape[1]
+    check_float_array(z, "z", dtype=cfg.dtype)
+    check_shape(z, "z", (B, Z) if z.ndim == 2 else (N, B, Z), "BZ" if z.ndim == 2 else "NBZ")
+    check_float_array(eps, "eps", dtype=cfg.dtype)
+    check_shape(eps, "eps", (N, B, A), "NBA")
+    mu, log_std, _ = policy_forward(actor.group("policy"), policy_input(obs, z), cfg)
+    return np.tanh(mu if mean else mu + np.exp(log_std) * eps)  # (N, B, A)
+
+
+# ------------------------------------------------------------- checkpoints
+def state_to_arrays(state: TrainState) -> dict[str, np.ndarray]:
+    """Flat vectors, Adam moments and counters: everything needed to resume exactly (copies)."""
+    out = {f"params/{k}": p.flat.copy() for k, p in state.params.items()}
+    out["target"] = state.target.flat.copy()
+    for k, a in state.adam.items():
+        out[f"adam/{k}/m"], out[f"adam/{k}/v"] = a.m.copy(), a.v.copy()
+        out[f"adam/{k}/t"] = np.array(a.t, dtype=np.int64)
+    out["n_updates"] = np.array(state.n_updates, dtype=np.int64)
+    return out
+
+
+def _read_vector(arrays: Mapping[str, np.ndarray], key: str, layout, dtype) -> np.ndarray:
+    if key not in arrays:
+        raise ValueError(f"state_from_arrays: missing array {key!r}")
+    vec = np.asarray(arrays[key])
+    expected = (sum(int(np.prod(s)) for s in layout.values()),)
+    if vec.shape != expected or vec.dtype != np.dtype(dtype):
+        raise ValueError(
+            f"state_from_arrays: {key} expected {np.dtype(dtype)} {expected}, "
+            f"got {vec.dtype} {vec.shape}"
+        )
+    return vec.copy()
+
+
+def state_from_arrays(arrays: Mapping[str, np.ndarray], dims: Dims, cfg: VM3ACConfig) -> TrainState:
+    """Inverse of :func:`state_to_arrays`, validated against the layout of ``(dims, cfg)``."""
+    lay, dt = buffer_layouts(dims, cfg), cfg.dtype
+    params = {
+        k: FlatParams(lay[k], _read_vector(arrays, f"params/{k}", lay[k], dt)) for k in OPTIMIZERS
+    }
+    target = FlatParams(lay["target"], _read_vector(arrays, "target", lay["target"], dt))
+    adam = {}
+    for k in OPTIMIZERS:
+        m = _read_vector(arrays, f"adam/{k}/m", lay[k], dt)
+        v = _read_vector(arrays, f"adam/{k}/v", lay[k], dt)
+        adam[k] = AdamState(m, v, int(arrays[f"adam/{k}/t"]))
+    return TrainState(params, target, adam, int(arrays["n_updates"]))
