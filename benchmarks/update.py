@@ -65,13 +65,19 @@ def random_batch(rng: np.random.Generator, dims: Dims, batch: int, dtype: str) -
     def draw(*shape):
         return rng.standard_normal(shape).astype(dtype)
 
-    acts = rng.uniform(-0.99, 0.99, (N, batch, A)).astype(dtype)
-    return Batch(draw(batch, X), draw(N, batch, O), acts, draw(N, batch), draw(batch, X),
-                 draw(N, batch, O), np.zeros(batch, dtype))  # fmt: skip
+    return Batch(
+        x=draw(batch, X),
+        obs=draw(N, batch, O),
+        actions=rng.uniform(-0.99, 0.99, (N, batch, A)).astype(dtype),
+        rewards=draw(N, batch),
+        x_next=draw(batch, X),
+        obs_next=draw(N, batch, O),
+        terminated=np.zeros(batch, dtype),
+    )
 
 
 def matmul_record(step) -> list[tuple[tuple, tuple, int]]:
-    """Run ``step()`` once with ``np.matmul`` wrapped; return (shape a, shape b, FLOPs) per product."""
+    """Run ``step()`` once with ``np.matmul`` wrapped: (shape a, shape b, FLOPs) of each product."""
     record, original = [], np.matmul
 
     def counting(a, b, *args, **kwargs):
@@ -97,6 +103,15 @@ def median_seconds(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def _replay_seconds(record, dtype: str, repeats: int) -> float:
+    """Median time of the step's products alone, contiguous operands, preallocated outputs."""
+    ops = []
+    for shape_a, shape_b, _ in record:
+        a, b = np.ones(shape_a, dtype), np.ones(shape_b, dtype)
+        ops.append((a, b, np.matmul(a, b)))
+    return median_seconds(lambda: [np.matmul(a, b, out=out) for a, b, out in ops], repeats)
+
+
 def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
     """Every number of one benchmark row (see the module docstring)."""
     dims, source = env_dims(name)
@@ -105,39 +120,58 @@ def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
     state = init_state(rng, dims, cfg)
     data, noise = random_batch(rng, dims, batch, dtype), sample_noise(rng, batch, dims, cfg)
     record = matmul_record(lambda: update_step(state, data, noise, cfg, dims))
-    flops = sum(r[2] for r in record)
-    operands = [(np.ones(a, dtype), np.ones(b, dtype)) for a, b, _ in record]
     grads, _ = compute_gradients(state, data, noise, cfg, dims)
     ref_a = rng.standard_normal((dims.n_agents, REF_SIZE, REF_SIZE)).astype(dtype)
-    ref_flops = 2 * dims.n_agents * REF_SIZE**3
     steps, refs = [], []
     for _ in range(repeats):  # interleaved, so both see the same machine load
         steps.append(median_seconds(lambda: update_step(state, data, noise, cfg, dims), 1))
         refs.append(median_seconds(lambda: np.matmul(ref_a, ref_a), 5))
-    t_step, t_ref = statistics.median(steps), statistics.median(refs)
-    t_replay = median_seconds(lambda: [np.matmul(a, b) for a, b in operands], repeats)
+    t_step = statistics.median(steps)
+    ref_rate = 2 * dims.n_agents * REF_SIZE**3 / statistics.median(refs)
     adam_cfg = AdamConfig(lr=cfg.lr)
-    t_adam = median_seconds(
-        lambda: [adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg) for k in grads],
-        repeats,
+
+    def both_adams():
+        for k in grads:
+            adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
+
+    flops = sum(r[2] for r in record)
+    return {
+        "env": name,
+        "dtype": dtype,
+        "dims": dims,
+        "source": source,
+        "ups": 1.0 / t_step,
+        "ms": 1e3 * t_step,
+        "mflop": flops / 1e6,
+        "ref": ref_rate / 1e9,
+        "fraction": flops / t_step / ref_rate,
+        "replay_ms": 1e3 * _replay_seconds(record, dtype, repeats),
+        "adam_ms": 1e3 * median_seconds(both_adams, repeats),
+    }
+
+
+def format_row(r: dict) -> str:
+    """One printed line of :func:`measure`'s numbers."""
+    d = r["dims"]
+    numbers = (
+        f"{r['env']:5} {r['dtype']:8} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
+        f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f}"
     )
-    ref_rate = ref_flops / t_ref
-    return {"env": name, "dtype": dtype, "dims": dims, "source": source, "ups": 1.0 / t_step,
-            "ms": 1e3 * t_step, "mflop": flops / 1e6, "ref": ref_rate / 1e9,
-            "fraction": flops / t_step / ref_rate, "replay_ms": 1e3 * t_replay,
-            "adam_ms": 1e3 * t_adam, "n_products": len(record)}  # fmt: skip
+    return f"{numbers}  ({d.n_agents}, {d.obs_dim}, {d.act_dim}, {d.x_dim}) from {r['source']}"
 
 
 def use_mallopt() -> None:
     """glibc: keep freed memory in the process (no trimming, no mmap for big arrays)."""
     libc = ctypes.CDLL("libc.so.6")
     m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3  # malloc.h
-    for option, value in ((m_trim_threshold, 2**30), (m_top_pad, 2**26), (m_mmap_threshold, 2**30)):
+    settings = ((m_trim_threshold, 2**30), (m_top_pad, 2**26), (m_mmap_threshold, 2**30))
+    for option, value in settings:
         if libc.mallopt(option, value) != 1:
             raise OSError(f"mallopt({option}) failed")
 
 
 def main(argv=None) -> None:
+    """Parse the arguments, print one row per (environment, dtype)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=["cn3", "mw3"], choices=sorted(FALLBACK_DIMS))
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
@@ -147,16 +181,14 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.mallopt:
         use_mallopt()
-    header = f"{'env':5} {'dtype':8} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} {'ref GF/s':>8} "
-    print(header + f"{'fraction':>8} {'replay ms':>9} {'adam ms':>7}  dims (N, O, A, X)")
+    print(
+        f"{'env':5} {'dtype':8} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} {'ref GF/s':>8} "
+        f"{'fraction':>8} {'replay ms':>9} {'adam ms':>7}  dims (N, O, A, X)"
+    )
     with threadpool_limits(1):
         for name in args.envs:
             for dtype in args.dtypes:
-                r = measure(name, dtype, args.batch, args.repeats)
-                d = r["dims"]
-                print(f"{r['env']:5} {r['dtype']:8} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
-                      f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f}  "
-                      f"({d.n_agents}, {d.obs_dim}, {d.act_dim}, {d.x_dim}) from {r['source']}")  # fmt: skip
+                print(format_row(measure(name, dtype, args.batch, args.repeats)))
     print(f"target: fraction >= {TARGET_FRACTION} for cn3 float32 at batch 128 (issue 5)")
 
 

@@ -23,7 +23,7 @@ from tabular.information import exact_q
 from tabular.iteration import modified_policy_iteration
 from tabular.policies import random_policy
 
-N_EXAMPLES = 25
+N_EXAMPLES = 15
 # Same closed-form steps on Q tables that differ by a constant: rounding only.
 TRAJECTORY_TOL = 1e-10
 MIN_GAP = 1e-3

@@ -12,8 +12,11 @@ VM3 iteration with |Z| = 1 therefore follows MA-SAC(beta/N) step by step.
 
 Code under test: ``tabular.improvement.improve_agent`` (closed-form and
 alternating solvers), ``tabular.iteration.modified_policy_iteration``.
-Oracle: ``scipy.optimize.minimize`` (BFGS) on softmax logits of ``pi^i`` and
-of every q table entering ``F_s``, with ``F_s`` written out in the test.
+Oracle: ``scipy.optimize.minimize`` (BFGS) on the softmax logits of ``pi^i``,
+maximising ``F_s`` written out in the test with its q terms at their Gibbs
+optimum (minus conditional entropies, computed numerically with SciPy) -- a
+joint BFGS over pi and all q logits stalls at deterministic corners, where
+the objective is not jointly concave.
 """
 
 from __future__ import annotations
@@ -33,13 +36,14 @@ from tabular.information import exact_q
 from tabular.iteration import modified_policy_iteration
 from tabular.policies import LatentPolicy
 
-# BFGS (gtol 1e-9) on smooth logits: the maximiser's probabilities agree to ~1e-6.
+# BFGS (gtol 1e-10) on softmax logits of a smooth unimodal function: probabilities to ~1e-7.
 TOL_OPTIMUM = 1e-5
 # Closed forms and exact iteration in float64: rounding only.
 TOL_EXACT = 1e-10
 # The temperature-beta reading must miss the optimum by more than this in F_s.
 MIN_VALUE_GAP = 1e-6
-N_RESTARTS = 3
+N_RESTARTS = 1
+BFGS = {"gtol": 1e-10}
 N_EXAMPLES = 15
 
 agents = st.integers(min_value=2, max_value=3)
@@ -66,36 +70,42 @@ def _q_bar(game, policy, i, q_i):
     return np.einsum(spec, q_i[0].reshape(game.n_actions), *others)
 
 
-def _oracle_argmax(q_bar, partners, beta, c, rng, term_a=True):
-    """argmax over (pi^i, q) of E Qbar + beta H(pi^i) + c sum_j E[log q(j|i) + log q(i|j)] (BFGS).
+def _argmax_over_pi(f, n_i, rng):
+    """argmax of ``f(pi)`` over the simplex by BFGS on softmax logits (zero start + restarts)."""
+    starts = [np.zeros(n_i)] + [rng.normal(size=n_i) for _ in range(N_RESTARTS)]
+    runs = [
+        optimize.minimize(lambda x: -f(special.softmax(x)), x0, method="BFGS", options=BFGS)
+        for x0 in starts
+    ]
+    best = min(runs, key=lambda res: res.fun)
+    return special.softmax(best.x), -best.fun
 
-    ``partners``: the fixed marginals ``pi^j (A_j,)``.  With ``term_a=False`` the
-    ``log q(i|j)`` tables are held at their exact values and not optimised.
-    Returns the best ``pi^i`` over the restarts and its objective value.
-    """
-    n_i, sizes = q_bar.shape[0], [p.shape[0] for p in partners]
-    n_params = n_i + sum(2 * n_i * m for m in sizes)
 
-    def neg_f(theta):
-        log_pi = special.log_softmax(theta[:n_i])  # (A_i,)
-        pi, off, f = np.exp(log_pi), n_i, 0.0
-        for p_j, m in zip(partners, sizes, strict=True):
-            log_qb = special.log_softmax(theta[off : off + n_i * m].reshape(n_i, m), axis=1)
-            log_qa = special.log_softmax(theta[off + n_i * m : off + 2 * n_i * m].reshape(m, n_i), 1)
-            log_qa = log_qa if term_a else np.broadcast_to(log_pi, (m, n_i))  # exact q(i|j)
-            joint = np.outer(pi, p_j)  # (A_i, A_j)
-            f += c * (np.sum(joint * log_qb) + np.sum(joint.T * log_qa))
-            off += 2 * n_i * m
-        return -(pi @ q_bar - beta * pi @ log_pi + f)
+def _entropy(p):
+    """``-sum p log p`` over all axes (``scipy.special.entr``; fast inside the optimiser)."""
+    return special.entr(p).sum()
 
-    best = min(
-        (
-            optimize.minimize(neg_f, rng.normal(size=n_params), method="BFGS", options={"gtol": 1e-9})
-            for _ in range(N_RESTARTS)
-        ),
-        key=lambda res: res.fun,
+
+def _profile(pi, q_bar, partners, beta, c):
+    """``max_q F_s(pi, q)``: by Gibbs each log-q term is at best minus a conditional entropy,
+    ``E log q(a^j|a^i) <= -H(a^j|a^i) = H(a^i) - H(a^i, a^j)``, with the joint of
+    ``pi`` and ``pi^j`` (|Z| = 1) entropies computed numerically (scipy)."""
+    h_i = _entropy(pi)
+    log_q = sum(
+        (h_i - _entropy(np.outer(pi, p_j))) + (_entropy(p_j) - _entropy(np.outer(pi, p_j)))
+        for p_j in partners
     )
-    return special.softmax(best.x[:n_i]), -best.fun
+    return pi @ q_bar + beta * h_i + c * log_q
+
+
+def _stop_grad_payoff(pi, q_bar, partners, old_pi, beta, c):
+    """The practical pi-step objective: term (a) constant, term (b) with q at the old exact
+    conditional ``q(a^j|a^i) = p_old(a^j | a^i)``: ``E Qbar + beta H + c sum_j E log q``."""
+    log_q = sum(
+        orc.expected_log(np.outer(pi, p_j), orc.conditional_rows(np.outer(old_pi, p_j))[0])
+        for p_j in partners
+    )
+    return pi @ q_bar + beta * _entropy(pi) + c * log_q
 
 
 @settings(max_examples=N_EXAMPLES)
@@ -108,7 +118,9 @@ def test_joint_pi_q_step_without_latent_is_softmax_at_temperature_beta_over_n(n,
     new_policy, _ = improve_agent(game, policy, exact_q(policy), i, q_values[i], objective)
     q_bar = _q_bar(game, policy, i, q_values[i])  # (A_i,)
     partners = [policy.tables[j][0, 0] for j in range(n) if j != i]
-    pi_oracle, _ = _oracle_argmax(q_bar, partners, beta, beta / n, np.random.default_rng(seed))
+    pi_oracle, _ = _argmax_over_pi(
+        lambda pi: _profile(pi, q_bar, partners, beta, beta / n), n_a, np.random.default_rng(seed)
+    )
     np.testing.assert_allclose(new_policy.tables[i][0, 0], pi_oracle, atol=TOL_OPTIMUM)
     np.testing.assert_allclose(
         new_policy.tables[i][0, 0], special.softmax(q_bar / (beta / n)), atol=TOL_EXACT
@@ -123,13 +135,12 @@ def test_temperature_beta_reading_is_not_the_optimum(n, n_a, beta, seed):
     _, q_values = evaluate_state_values(game, policy, exact_q(policy), Objective(beta))
     q_bar = _q_bar(game, policy, i, q_values[i])  # (A_i,)
 
-    def profile(pi):  # max over q at |Z| = 1: E Qbar + beta H_i - (beta/N) sum_j (H_i + H_j)
-        h_i = orc.entropy(pi)
-        h_others = sum(orc.entropy(policy.tables[j][0, 0]) for j in range(n) if j != i)
-        return pi @ q_bar + beta * h_i - beta / n * ((n - 1) * h_i + h_others)
-
     partners = [policy.tables[j][0, 0] for j in range(n) if j != i]
-    _, f_star = _oracle_argmax(q_bar, partners, beta, beta / n, np.random.default_rng(seed))
+
+    def profile(pi):
+        return _profile(pi, q_bar, partners, beta, beta / n)
+
+    _, f_star = _argmax_over_pi(profile, n_a, np.random.default_rng(seed))
     assert abs(profile(special.softmax(q_bar / (beta / n))) - f_star) <= TOL_OPTIMUM
     if np.ptp(q_bar) > 1e-3:
         assert profile(special.softmax(q_bar / beta)) < f_star - MIN_VALUE_GAP
@@ -147,8 +158,11 @@ def test_stop_grad_step_without_latent_is_ma_sac_at_temperature_beta(n, n_a, bet
     )
     q_bar = _q_bar(game, policy, i, q_values[i])  # (A_i,)
     partners = [policy.tables[j][0, 0] for j in range(n) if j != i]
-    pi_oracle, _ = _oracle_argmax(
-        q_bar, partners, beta, beta / n, np.random.default_rng(seed), term_a=False
+    old_pi = policy.tables[i][0, 0]
+    pi_oracle, _ = _argmax_over_pi(
+        lambda pi: _stop_grad_payoff(pi, q_bar, partners, old_pi, beta, beta / n),
+        n_a,
+        np.random.default_rng(seed),
     )
     np.testing.assert_allclose(new_policy.tables[i][0, 0], pi_oracle, atol=TOL_OPTIMUM)
     np.testing.assert_allclose(new_policy.tables[i][0, 0], special.softmax(q_bar / beta), atol=1e-8)

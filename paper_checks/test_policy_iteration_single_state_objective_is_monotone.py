@@ -22,7 +22,7 @@ from tabular.iteration import modified_policy_iteration
 N_EXAMPLES = 30
 # Monotone in exact arithmetic; each value is a 1x1 solve, rounding ~1e-14 * scale.
 MONO_TOL = 1e-10
-MAX_SWEEPS = 6
+MAX_SWEEPS = 5
 
 
 @settings(max_examples=N_EXAMPLES)

@@ -51,7 +51,7 @@ def test_deleting_term_a_leaves_the_actor_gradient_bitwise_unchanged():
 
 
 def test_term_a_has_a_gradient_in_the_own_policy_that_the_loss_stops():
-    cfg, dims, state, batch, noise, _, _, aux = _actor(3)
+    cfg, _dims, state, batch, noise, _, _, aux = _actor(3)
     actor = state.params["actor"]
     pol = actor.slice_of("policy")
 

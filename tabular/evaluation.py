@@ -142,6 +142,8 @@ def global_regularizer(policy: LatentPolicy, q: VariationalQ, objective: Objecti
 
 def expected_next(game: MarkovGame, v: np.ndarray) -> np.ndarray:
     """``sum_s' T(s'|s,a) v_i(s')`` for every agent, as one matmul; ``(N, S)`` -> ``(N, S, K)``."""
+    if v.shape != (game.n_agents, game.n_states):
+        raise ValueError(f"v: expected shape (N={game.n_agents}, S={game.n_states}), got {v.shape}")
     return np.moveaxis(game.transitions @ v.T, -1, 0)  # (N, S, K)
 
 
@@ -170,6 +172,11 @@ def spread_on_joint(table: np.ndarray, agents: tuple[int, ...], n_actions) -> np
     distinct agents, in any order); the result at joint ``k`` reads the entry
     of the agents' components of ``k``.
     """
+    expected = (table.shape[0], *(n_actions[k] for k in agents))
+    if len(set(agents)) != len(agents) or table.shape != expected:
+        raise ValueError(
+            f"table: expected shape (S, A_k for k in {agents})={expected}, got {table.shape}"
+        )
     order = np.argsort(agents)  # axes of the table sorted by agent index
     t = np.transpose(table, (0, *(1 + order)))  # (S, A_sorted...)
     shape = [table.shape[0]] + [1] * len(n_actions)

@@ -35,6 +35,7 @@ from tabular.information import VariationalQ, exact_conditional
 from tabular.policies import (
     LatentPolicy,
     check_agent,
+    check_policy,
     conditional_joint,
     joint_policy,
     with_agent,
@@ -98,6 +99,9 @@ def others_expectation(policy: LatentPolicy, i: int, Q_i: np.ndarray) -> np.ndar
     """
     i = check_agent(i, policy.n_agents)
     n_s, n_z, n_act = policy.n_states, policy.n_latents, policy.n_actions
+    check_real_array(Q_i, "Q_i", ndim=2)
+    if Q_i.shape != (n_s, int(np.prod(n_act))):
+        raise ValueError(f"Q_i: expected shape (S={n_s}, K={int(np.prod(n_act))}), got {Q_i.shape}")
     w = conditional_joint(policy, skip=i) * Q_i[:, None, :]  # (S, Z, K)
     w = np.moveaxis(w.reshape(n_s, n_z, *n_act), 2 + i, -1)  # (S, Z, ..., A_i)
     return w.reshape(n_s, n_z, -1, n_act[i]).sum(axis=2)  # (S, Z, A_i)
@@ -214,6 +218,9 @@ def closed_form_improvement(
     for the paper's coefficient, erratum E1), greedy if ``T <= 0``.  Under
     ``stop_grad_a`` term (b) is constant at the exact q and ``T = w_H`` (notes 3.4).
     """
+    check_policy(policy, game)
+    if not isinstance(objective, Objective):
+        raise ValueError(f"objective: expected a tabular.evaluation.Objective, got {objective!r}")
     if policy.n_latents != 1:
         raise ValueError(f"closed_form_improvement: needs Z = 1, got Z = {policy.n_latents}")
     c = objective.log_q_weight(game.n_agents)

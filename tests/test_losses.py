@@ -306,7 +306,7 @@ def test_log_q_pairs_equal_scipy_gaussian_log_densities_pair_by_pair():
     """notes 1.4 item 3: full density, constants included (1.5 item 7)."""
     rng = np.random.default_rng(2)
     cfg = cfg_small(sigma_q=0.7)
-    dims, state, batch, _ = make_problem(cfg, 2, n=3, b=3)
+    _dims, state, batch, _ = make_problem(cfg, 2, n=3, b=3)
     qxi = state.params["actor"].group("qxi")
     a_in, a_tgt = rng.uniform(-1, 1, (2, 3, 3, 2))
     lam, _ = log_q_pairs(qxi, batch.obs, a_in, a_tgt, 0.7)
@@ -324,7 +324,7 @@ def test_log_q_pairs_equal_scipy_gaussian_log_densities_pair_by_pair():
 def test_log_q_pairs_backward_matches_finite_differences_in_xi_and_the_input_action():
     """G6: wrt xi^i and wrt a^i (the predictor's action); the target a^j is a constant."""
     cfg = cfg_small()
-    dims, state, batch, _ = make_problem(cfg, 5)
+    _dims, state, batch, _ = make_problem(cfg, 5)
     actor = state.params["actor"]
     rng = np.random.default_rng(5)
     a_in, a_tgt = rng.uniform(-1, 1, (2, 3, 4, 2))
@@ -417,7 +417,7 @@ def test_logmeanexp_is_stable_at_extreme_inputs():
 def test_extra_latents_change_the_estimate_but_not_the_action():
     """The action is generated with z^1 only; z^2..z^L only enter log pi (notes 1.5 item 1)."""
     cfg = cfg_small(entropy_estimator="nce", n_latent_samples=3)
-    dims, state, batch, noise = make_problem(cfg, 8)
+    _dims, state, batch, noise = make_problem(cfg, 8)
     policy = state.params["actor"].group("policy")
     a1, lp1, _ = sample_actions(policy, batch.obs, noise, cfg)
     other = Noise(noise.z, noise.eps, noise.z_extra + 1.0)

@@ -17,7 +17,6 @@ from hypothesis import strategies as st
 
 from tests.gradcheck import GRAD_RTOL, numerical_grad, rel_error
 from vm3ac_ref.config import VM3ACConfig
-from vm3ac_ref.nn import MLPSpec, mlp_backward, mlp_forward, mlp_init
 from vm3ac_ref.networks import (
     Batch,
     Dims,
@@ -35,6 +34,7 @@ from vm3ac_ref.networks import (
     q_input,
     qxi_input,
 )
+from vm3ac_ref.nn import MLPSpec, mlp_backward, mlp_forward, mlp_init
 
 SAME_MATH_ATOL = 1e-13  # mlp_apply vs nn.mlp_forward: identical products, in-place bias/ReLU
 N_EXAMPLES = 25  # Hypothesis examples per property (runtime budget)
@@ -193,13 +193,14 @@ def test_init_copies_v_into_the_target_and_keeps_the_dtype(dtype):
 
 
 def test_policy_log_std_stays_in_the_configured_range_for_extreme_outputs():
-    cfg = VM3ACConfig(hidden=(4,), z_dim=0)
+    cfg = VM3ACConfig(hidden=(4,), z_dim=0, log_std_min=-3.0, log_std_max=0.5)
     rng = np.random.default_rng(2)
     params = mlp_init(rng, MLPSpec(3, (4,), 4), 2)
     params = {k: v * 1e3 for k, v in params.items()}  # saturate the clamp
     mu, log_std, _ = policy_forward(params, rng.standard_normal((2, 50, 3)), cfg)
     assert mu.shape == log_std.shape == (2, 50, 2)
     assert np.all(log_std >= cfg.log_std_min) and np.all(log_std <= cfg.log_std_max)
+    assert log_std.min() < cfg.log_std_min + 1e-3 and log_std.max() > cfg.log_std_max - 1e-3
 
 
 # -------------------------------------------------------------- validation

@@ -159,6 +159,10 @@ def test_safe_log_and_spread_on_joint():
     for s, (k, a) in itertools.product(range(2), enumerate(_profiles(n_actions))):
         assert spread[s, k] == table[s, a[2], a[0]]
         assert single[s, k] == table[s, a[0], 0]
+    with pytest.raises(ValueError, match="table: expected shape"):
+        te.spread_on_joint(table, (1, 0), n_actions)
+    with pytest.raises(ValueError, match="v: expected shape"):
+        te.expected_next(random_game(rng, 2, (2, 2), 0.5), np.zeros((2, 3)))
 
 
 def test_proof_augmented_reward_matches_a_loop_and_its_limits():

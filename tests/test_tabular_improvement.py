@@ -129,6 +129,10 @@ def test_improvement_inputs_are_checked():
         tm.improvement_objective(game, policy, q, 0, np.zeros((2, 11)), o)
     with pytest.raises(ValueError, match="agent index"):
         tm.pi_step_payoff(game, policy, q, 3, np.zeros((2, 12)), o)
+    with pytest.raises(ValueError, match="Q_i: expected shape"):
+        tm.others_expectation(policy, 0, np.zeros((2, 5)))
+    with pytest.raises(ValueError, match="objective: expected"):
+        tm.closed_form_improvement(game, policy, 0, np.zeros((2, 12)), "beta")
     for kwargs, message in [
         ({"solver": "newton"}, "solver"),
         ({"n_rounds": 0}, "n_rounds"),

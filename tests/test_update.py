@@ -266,7 +266,7 @@ def test_update_step_does_not_modify_its_inputs():
 
 
 def test_each_optimizer_receives_only_its_own_losses_from_one_snapshot():
-    """Critics do not move during the actor step; V_hat and min(Q1, Q2) carry no gradient (G10, G12)."""
+    """Critics do not move in the actor step; V_hat, min(Q1, Q2) carry no gradient (G10, G12)."""
     cfg = cfg_small(actor_q="min")
     dims, state, batch, noise = make_problem(cfg, 12)
     grads, losses = compute_gradients(state, batch, noise, cfg, dims)
@@ -298,7 +298,7 @@ def test_targets_move_only_by_tau_averaging():
 def test_repeated_polyak_with_fixed_source_has_the_geometric_closed_form():
     """G14: psi_bar_k = psi + (1 - tau)^k (psi_bar_0 - psi)."""
     cfg = cfg_small(tau=0.05)
-    dims, state, _, _ = make_problem(cfg, 2)
+    _dims, state, _, _ = make_problem(cfg, 2)
     state = dataclasses.replace(state, target=state.target.with_flat(state.target.flat + 1.0))
     psi = state.params["critic"].flat[state.params["critic"].slice_of("v")].copy()
     bar0 = state.target.flat.copy()
@@ -416,3 +416,14 @@ def test_info_reports_agent_means_of_the_step_quantities():
     assert info["log_q"] == pytest.approx(losses["mi"].mean(), rel=1e-14)
     assert info["loss_q"] == pytest.approx(losses["loss_q"].mean(), rel=1e-14)
     assert all(isinstance(v, float) for v in info.values())
+
+
+def test_a_state_of_another_dtype_or_algorithm_is_refused_not_cast():
+    cfg = cfg_small()
+    dims, _, batch, noise = make_problem(cfg, 18)
+    s32 = init_state(np.random.default_rng(0), dims, dataclasses.replace(cfg, dtype="float32"))
+    with pytest.raises(ValueError, match=r"state\.actor"):
+        update_step(s32, batch, noise, cfg, dims)
+    sac = init_state(np.random.default_rng(0), dims, cfg_small(algo="ma-sac"))
+    with pytest.raises(ValueError, match=r"state\.actor: expected the vm3ac layout"):
+        update_step(sac, batch, noise, cfg, dims)

@@ -6,6 +6,11 @@ leading axis of per-agent fields so a sampled minibatch is already in the
 ``(N, B, .)`` layout of :class:`vm3ac_ref.networks.Batch`.  When the buffer
 is full the oldest transition is overwritten (a ring).  Sampling is uniform
 over the stored transitions, with replacement (decision D-91).
+
+Every transition also keeps the int64 latent of its episode (``latent``):
+the categorical ``z`` of MAVEN, drawn once per episode, which its update
+reads with the batch; algorithms without an episode latent store
+``NO_LATENT`` = -1 (D-143).
 """
 
 from __future__ import annotations
@@ -16,8 +21,24 @@ from vm3ac_ref._checks import check_float_array, check_shape
 from vm3ac_ref.networks import Batch, Dims
 
 # Stored fields in checkpoint order; "truncated" is kept for the record (a
-# time-limit end bootstraps, so it never enters a loss).
-FIELDS = ("x", "obs", "actions", "rewards", "x_next", "obs_next", "terminated", "truncated")
+# time-limit end bootstraps, so it never enters a loss); "latent" is the
+# episode latent (D-143).
+FIELDS = (
+    "x",
+    "obs",
+    "actions",
+    "rewards",
+    "x_next",
+    "obs_next",
+    "terminated",
+    "truncated",
+    "latent",
+)
+# The episode latent stored for algorithms that have none (D-143): not a
+# valid category, so it can never be mistaken for one.
+NO_LATENT = -1
+# Storage types of the fields that are not floats of the run's dtype.
+FIXED_DTYPES = {"truncated": np.dtype(bool), "latent": np.dtype(np.int64)}
 # Fields whose leading axis is the agent axis N (the sample axis is axis 1).
 AGENT_FIELDS = ("obs", "actions", "rewards", "obs_next")
 
@@ -34,11 +55,12 @@ def _field_shapes(capacity: int, dims: Dims) -> dict[str, tuple[int, ...]]:
         "obs_next": (N, C, O),
         "terminated": (C,),
         "truncated": (C,),
+        "latent": (C,),
     }
 
 
 class ReplayBuffer:
-    """Ring buffer of capacity C over transitions ``(x, o, a, r, x', o', terminated, truncated)``.
+    """Ring buffer of capacity C over transitions ``(x, o, a, r, x', o', done, truncated, k)``.
 
     Parameters
     ----------
@@ -47,10 +69,11 @@ class ReplayBuffer:
     dims : Dims
         N, O, A, X of the environment.
     dtype : str or numpy dtype
-        Storage type of every float field (the run's ``VM3ACConfig.dtype``);
+        Storage type of every float field (the run's algorithm ``dtype``);
         ``add`` converts its inputs to it explicitly (observations of float32
         environments become float64 in a float64 run).  ``terminated`` is
-        stored as 1.0 / 0.0 in this dtype, ``truncated`` as bool.
+        stored as 1.0 / 0.0 in this dtype, ``truncated`` as bool, the episode
+        latent ``k`` as int64 (D-143).
     """
 
     def __init__(self, capacity: int, dims: Dims, dtype) -> None:
@@ -61,8 +84,7 @@ class ReplayBuffer:
         self.dtype = np.dtype(dtype)
         shapes = _field_shapes(self.capacity, dims)
         self.arrays = {
-            k: np.zeros(s, dtype=bool if k == "truncated" else self.dtype)
-            for k, s in shapes.items()
+            k: np.zeros(s, dtype=FIXED_DTYPES.get(k, self.dtype)) for k, s in shapes.items()
         }
         self.ptr = 0  # next slot to write
         self.size = 0  # number of stored transitions
@@ -82,13 +104,27 @@ class ReplayBuffer:
             "obs_next": ((N, O), "NO"),
         }
 
-    def add(self, x, obs, actions, rewards, x_next, obs_next, terminated, truncated) -> None:
+    def add(
+        self,
+        x,
+        obs,
+        actions,
+        rewards,
+        x_next,
+        obs_next,
+        terminated,
+        truncated,
+        latent: int = NO_LATENT,
+    ) -> None:
         """Store one transition, overwriting the oldest when full.
 
         Shapes: ``x, x_next (X,)``, ``obs, obs_next (N, O)``, ``actions (N, A)``,
-        ``rewards (N,)``; ``terminated``, ``truncated`` are bools.  Values must
-        be finite floats (ValueError naming the field otherwise).
+        ``rewards (N,)``; ``terminated``, ``truncated`` are bools; ``latent`` is
+        the int episode latent (``NO_LATENT`` = none, D-143).  Values must be finite
+        floats (ValueError naming the field otherwise).
         """
+        if isinstance(latent, bool) or not isinstance(latent, int | np.integer):
+            raise ValueError(f"latent: expected an int episode latent, got {latent!r}")
         row = dict(x=x, obs=obs, actions=actions, rewards=rewards, x_next=x_next, obs_next=obs_next)
         for k, (shape, letters) in self._row_shapes().items():
             check_float_array(np.asarray(row[k]), k)
@@ -101,20 +137,20 @@ class ReplayBuffer:
                 self.arrays[k][i] = v
         self.arrays["terminated"][i] = 1.0 if terminated else 0.0
         self.arrays["truncated"][i] = bool(truncated)
+        self.arrays["latent"][i] = latent
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
-        """A minibatch of B transitions drawn uniformly with replacement (D-91).
-
-        One call ``rng.integers(0, size, B)`` draws the indices, so the batch
-        is a pure function of the generator state and the stored data.
-        """
+    def draw_indices(self, rng: np.random.Generator, batch_size: int) -> np.ndarray:
+        """The slots of a minibatch: one call ``rng.integers(0, size, B)`` (D-91), ``(B,)``."""
         if self.size == 0:
             raise ValueError("ReplayBuffer.sample: the buffer is empty")
         if int(batch_size) < 1:
             raise ValueError(f"ReplayBuffer.sample: batch_size expected >= 1, got {batch_size}")
-        idx = rng.integers(0, self.size, size=int(batch_size))  # (B,) D-91
+        return rng.integers(0, self.size, size=int(batch_size))  # (B,) D-91
+
+    def gather(self, idx: np.ndarray) -> Batch:
+        """The transitions at slots ``idx (B,)`` in the layout of :class:`Batch`."""
         a = self.arrays
         return Batch(
             x=a["x"][idx],  # (B, X)
@@ -125,6 +161,25 @@ class ReplayBuffer:
             obs_next=a["obs_next"][:, idx],  # (N, B, O)
             terminated=a["terminated"][idx],  # (B,)
         )
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> Batch:
+        """A minibatch of B transitions drawn uniformly with replacement (D-91).
+
+        One call ``rng.integers(0, size, B)`` draws the indices, so the batch
+        is a pure function of the generator state and the stored data.
+        """
+        return self.gather(self.draw_indices(rng, batch_size))
+
+    def sample_with_latent(
+        self, rng: np.random.Generator, batch_size: int
+    ) -> tuple[Batch, np.ndarray]:
+        """:meth:`sample` and the episode latents ``(B,)`` of the same transitions (D-143).
+
+        The indices are the same single draw, so the batch equals
+        ``sample`` from the same generator state.
+        """
+        idx = self.draw_indices(rng, batch_size)  # (B,)
+        return self.gather(idx), self.arrays["latent"][idx]  # Batch, (B,)
 
     # ------------------------------------------------------------- checkpoints
     def to_arrays(self) -> dict[str, np.ndarray]:

@@ -1,12 +1,15 @@
 """Configuration: one frozen dataclass per family, the paper's presets, overrides.
 
-``VM3ACConfig`` holds the algorithm (VM3-AC and its reductions, which are
-switches of one code path); ``TrainConfig`` holds the training loop.  Every
-field documents its meaning, its paper symbol and the source of its default:
-table:app1 (Appendix E, "Hyperparameters of all algorithms"), the two tables
-of Appendix E (temperature beta, dim(z)), or a decision D-xx of
-docs/decisions.md.  ``resolve_config`` builds a validated pair from an
-environment name, an algorithm name and ``field=value`` overrides.
+``VM3ACConfig`` holds the algorithm for VM3-AC and its reductions (switches
+of one code path); the baselines with their own modules have their own
+dataclasses, ``maddpg.MADDPGConfig`` and ``maven.MAVENConfig``
+(:func:`config_class` maps an algorithm name to its class, D-140).
+``TrainConfig`` holds the training loop.  Every field documents its meaning,
+its paper symbol and the source of its default: table:app1 (Appendix E,
+"Hyperparameters of all algorithms"), the two tables of Appendix E
+(temperature beta, dim(z)), or a decision D-xx of docs/decisions.md.
+``resolve_config`` builds a validated pair from an environment name, an
+algorithm name and ``field=value`` overrides.
 """
 
 from __future__ import annotations
@@ -15,8 +18,17 @@ import dataclasses
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-ALGOS = ("vm3ac", "ma-sac", "ma-ac", "i-sac", "vm3ac-z0")
+if TYPE_CHECKING:  # the baselines' modules import this one (D-140)
+    from vm3ac_ref.maddpg import MADDPGConfig
+    from vm3ac_ref.maven import MAVENConfig
+
+# VM3-AC and its reductions: one code path (update.py), configured by VM3ACConfig.
+VM3AC_ALGOS = ("vm3ac", "ma-sac", "ma-ac", "i-sac", "vm3ac-z0")
+# The baselines with their own modules and configuration classes (D-140).
+BASELINE_ALGOS = ("maddpg", "maven")
+ALGOS = (*VM3AC_ALGOS, *BASELINE_ALGOS)
 
 # Appendix E, temperature table (identical for I-SAC, MA-SAC, VM3-AC) and the
 # dim(z) table.  mw2 is in neither table (the paper ran it but reports no
@@ -32,7 +44,7 @@ PAPER_PRESETS: dict[str, dict[str, float | int]] = {
 }
 
 _CHOICES: dict[str, tuple[str, ...]] = {
-    "algo": ALGOS,
+    "algo": VM3AC_ALGOS,
     "mi_coef": ("paper", "bound"),
     "entropy_estimator": ("conditional", "nce"),
     "actor_q": ("q1", "min"),
@@ -242,12 +254,43 @@ class TrainConfig:
         _check_positive(self, ("warmup_steps", "checkpoint_every", "seed"), strict=False)
 
 
+def config_class(algo: str) -> type:
+    """The configuration dataclass of algorithm ``algo`` (D-140).
+
+    VM3ACConfig for VM3-AC and its reductions, ``maddpg.MADDPGConfig``,
+    ``maven.MAVENConfig``; ValueError for an unknown name.
+    """
+    if algo in VM3AC_ALGOS:
+        return VM3ACConfig
+    if algo not in ALGOS:
+        raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
+    # Deferred: the baselines' modules import this one (D-140).
+    from vm3ac_ref.algorithms import algorithm_for
+
+    return algorithm_for(algo).config_class
+
+
 @dataclass(frozen=True)
 class RunConfig:
-    """A resolved run: algorithm and training configuration together."""
+    """A resolved run: algorithm and training configuration together.
 
-    algo: VM3ACConfig = field(default_factory=VM3ACConfig)
+    ``algo`` is the configuration of one algorithm: a VM3ACConfig, a
+    MADDPGConfig or a MAVENConfig, the class :func:`config_class` gives for
+    its ``algo`` field (checked).
+    """
+
+    algo: VM3ACConfig | MADDPGConfig | MAVENConfig = field(default_factory=VM3ACConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        name = getattr(self.algo, "algo", None)
+        if not isinstance(name, str) or type(self.algo) is not config_class(name):
+            raise ValueError(
+                f"RunConfig.algo: expected the configuration class of its algorithm, got "
+                f"{type(self.algo).__name__} with algo={name!r}"
+            )
+        if not isinstance(self.train, TrainConfig):
+            raise ValueError(f"RunConfig.train: expected a TrainConfig, got {type(self.train)}")
 
     def to_dict(self) -> dict:
         """Plain-JSON form (tuples become lists)."""
@@ -255,11 +298,10 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> RunConfig:
-        """Inverse of :meth:`to_dict`, validating every field."""
-        return cls(
-            algo=_build(VM3ACConfig, d.get("algo", {})),
-            train=_build(TrainConfig, d.get("train", {})),
-        )
+        """Inverse of :meth:`to_dict`, validating every field (the class from ``algo.algo``)."""
+        algo_values = d.get("algo", {})
+        kind = config_class(str(algo_values.get("algo", VM3ACConfig.algo)))
+        return cls(algo=_build(kind, algo_values), train=_build(TrainConfig, d.get("train", {})))
 
 
 def _build(kind, values: Mapping):
@@ -303,20 +345,33 @@ def _coerce(owner: str, name: str, value, hint):
     raise ValueError(f"{owner}.{name}: unsupported field type {hint}")
 
 
+def _algorithm_choice(algo: str, overrides: Mapping[str, object]) -> str:
+    """The algorithm name: ``algo``, unless an override sets ``algo`` (or ``algo.algo``)."""
+    chosen = overrides.get("algo.algo", overrides.get("algo", algo))
+    return str(chosen)
+
+
 def resolve_config(env: str, algo: str = "vm3ac", overrides: Mapping[str, object] | None = None):
     """The run configuration for ``env`` and ``algo`` with ``field=value`` overrides.
 
     A paper short name (``cn3``, ``pp2``, ...) selects beta and dim(z) of
-    Appendix E; any other environment name uses the dataclass defaults unless
-    overridden.  Override keys are field names of either dataclass (unique
-    across both) or ``algo.<field>`` / ``train.<field>``.  Unknown names,
-    wrong types and out-of-range values raise ``ValueError``.
+    Appendix E, as far as the algorithm has them: MADDPG takes neither,
+    MAVEN beta only (D-141); any other environment name uses the dataclass
+    defaults unless overridden.  Override keys are field names of the
+    algorithm's configuration class or of TrainConfig (unique across both)
+    or ``algo.<field>`` / ``train.<field>``.  Unknown names (including a
+    field another algorithm has, e.g. ``z_dim`` for MADDPG), wrong types and
+    out-of-range values raise ``ValueError``.
     """
-    algo_values: dict[str, object] = {"algo": algo, **PAPER_PRESETS.get(env, {})}
-    train_values: dict[str, object] = {"env": env}
-    algo_names = {f.name for f in dataclasses.fields(VM3ACConfig)}
+    overrides = dict(overrides or {})
+    algo = _algorithm_choice(algo, overrides)
+    kind = config_class(algo)
+    algo_names = {f.name for f in dataclasses.fields(kind)}
     train_names = {f.name for f in dataclasses.fields(TrainConfig)}
-    for key, value in (overrides or {}).items():
+    preset = {k: v for k, v in PAPER_PRESETS.get(env, {}).items() if k in algo_names}  # D-141
+    algo_values: dict[str, object] = {**preset, "algo": algo}
+    train_values: dict[str, object] = {"env": env}
+    for key, value in overrides.items():
         scope, _, name = key.rpartition(".")
         if scope not in ("", "algo", "train"):
             raise ValueError(f"override {key!r}: scope must be 'algo.' or 'train.'")
@@ -326,7 +381,9 @@ def resolve_config(env: str, algo: str = "vm3ac", overrides: Mapping[str, object
             train_values[name] = value
         else:
             raise ValueError(
-                f"override {key!r}: unknown field; algorithm fields {sorted(algo_names)}, "
+                f"override {key!r}: not a field of {kind.__name__} (algo {algo!r}) or of "
+                f"TrainConfig; algorithm fields {sorted(algo_names)}, "
                 f"training fields {sorted(train_names)}"
             )
-    return RunConfig(_build(VM3ACConfig, algo_values), _build(TrainConfig, train_values))
+    algo_values["algo"] = algo
+    return RunConfig(_build(kind, algo_values), _build(TrainConfig, train_values))

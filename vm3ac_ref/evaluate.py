@@ -15,6 +15,13 @@ is chosen by ``exec_z`` (decision D-65):
 The policy noise eps^i_t comes from a per-agent generator in every mode;
 ``eval_action = "mean"`` takes tanh of the mean instead of a sample.
 
+The other algorithms act through the hooks of :mod:`vm3ac_ref.algorithms`:
+MAVEN's agents each draw the episode's categorical latent once, at the
+episode start, from their latent generator (shared seed: the same k for
+every agent; ``independent``: one k per agent; ``zero`` is read as shared,
+D-145); MADDPG's policy is deterministic and is executed as ``mu(o)``
+(D-146).
+
 Seeds of one execution phase (one evaluation) are a pure function of the
 run's evaluation stream and the phase number (decision D-93), so an
 evaluation is reproducible from the checkpoint alone and resuming a run
@@ -24,15 +31,14 @@ steps of the mean reward over agents (the y-axis of Fig. 3, D-92).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from vm3ac_ref.config import VM3ACConfig
+from vm3ac_ref.algorithms import NO_LATENT, algorithm_for
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.networks import Dims
-from vm3ac_ref.update import policy_act
 
 EXEC_Z_MODES = ("zero", "shared_seed", "independent")
 EVAL_ACTIONS = ("sample", "mean")
@@ -112,23 +118,40 @@ class DecentralizedAgents:
     from the phase's seeds; nothing is exchanged between agents afterwards.
     The generators are N distinct objects, so drawing from them is a loop
     over agents by design; the policy forward is one call for all agents.
+    ``cfg`` is any algorithm's configuration; its hooks
+    (:mod:`vm3ac_ref.algorithms`) say what a latent is: a fresh Gaussian per
+    step by default, MAVEN's categorical ``k^i`` drawn at
+    :meth:`start_episode`.
     """
 
-    def __init__(self, seeds: ExecutionSeeds, exec_z: str, dims: Dims, cfg: VM3ACConfig):
+    def __init__(self, seeds: ExecutionSeeds, exec_z: str, dims: Dims, cfg):
         if exec_z not in EXEC_Z_MODES:
             raise ValueError(f"exec_z: expected one of {EXEC_Z_MODES}, got {exec_z!r}")
         if len(seeds.agent_noise) != dims.n_agents:
             raise ValueError(
                 f"seeds: expected {dims.n_agents} agents, got {len(seeds.agent_noise)}"
             )
-        self.exec_z, self.dims, self.cfg = exec_z, dims, cfg
+        self.alg = algorithm_for(cfg)
+        self.exec_z, self.dims, self.cfg = self.alg.exec_z_mode(exec_z), dims, cfg  # D-145
         self.dtype = np.dtype(cfg.dtype)
         self.noise_rngs = [np.random.default_rng(s) for s in seeds.agent_noise]
-        if exec_z == "shared_seed":
+        if self.exec_z == "shared_seed":
             latent_seeds = [seeds.shared_latent] * dims.n_agents
         else:
             latent_seeds = list(seeds.agent_latent)
         self.latent_rngs = [np.random.default_rng(s) for s in latent_seeds]
+        self.latents = [NO_LATENT] * dims.n_agents  # each agent's episode latent k^i
+
+    def start_episode(self, params: Mapping[str, FlatParams], x0: np.ndarray) -> None:
+        """Each agent's episode latent ``k^i`` from its own latent generator (D-145).
+
+        ``params`` is the state's parameter buffers, ``x0 (X,)`` the episode's
+        first centralized input (MAVEN's learned ``p(z | x_0)`` reads both).
+        Draws nothing for algorithms without an episode latent.
+        """
+        x0 = np.asarray(x0, dtype=self.dtype)  # (X,)
+        hook, cfg, dims = self.alg.episode_latent, self.cfg, self.dims
+        self.latents = [hook(r, params, x0, cfg, dims) for r in self.latent_rngs]
 
     def step_noise(self) -> tuple[np.ndarray, np.ndarray]:
         """Each agent's own ``z^i_t`` and ``eps^i_t``: ``z (N, 1, Z)``, ``eps (N, 1, A)``."""
@@ -136,15 +159,21 @@ class DecentralizedAgents:
         if self.exec_z == "zero":
             z = np.zeros((N, 1, Z), dtype=self.dtype)  # (N, 1, Z), Algorithm 1
         else:
-            z = np.stack([r.standard_normal((1, Z), dtype=self.dtype) for r in self.latent_rngs])
+            pairs = zip(self.latent_rngs, self.latents, strict=True)
+            z = np.stack([self.alg.step_latent(r, k, self.cfg) for r, k in pairs])  # (N, 1, Z)
         eps = np.stack([r.standard_normal((1, A), dtype=self.dtype) for r in self.noise_rngs])
         return z, eps  # (N, 1, Z), (N, 1, A)
 
     def act(self, actor: FlatParams, obs: np.ndarray, mean: bool) -> np.ndarray:
-        """Every agent's action from its own observation: ``obs (N, O)`` -> ``a (N, A)``."""
+        """Every agent's action from its own observation: ``obs (N, O)`` -> ``a (N, A)``.
+
+        A deterministic policy (MADDPG) is executed as ``mu(o)`` whatever
+        ``mean`` says (D-146).
+        """
         z, eps = self.step_noise()
         o = np.asarray(obs, dtype=self.dtype)[:, None, :]  # (N, 1, O)
-        a = policy_act(actor, o, z, eps, self.cfg, self.dims, mean=mean)  # (N, 1, A)
+        mean = mean or self.alg.deterministic_policy  # D-146
+        a = self.alg.policy_act(actor, o, z, eps, self.cfg, self.dims, mean=mean)  # (N, 1, A)
         return a[:, 0, :]  # (N, A)
 
 
@@ -167,16 +196,22 @@ class EvalResult:
 
 
 def run_episode(
-    env, agents: DecentralizedAgents, actor: FlatParams, seed: int, mean: bool
+    env,
+    agents: DecentralizedAgents,
+    params: Mapping[str, FlatParams],
+    seed: int,
+    mean: bool,
 ) -> tuple[float, int]:
     """One episode of decentralized execution from ``env.reset(seed)``: ``(return, length)``.
 
-    The return is ``sum_t mean_i r^i_t`` (D-92).
+    ``params`` holds the state's buffers (``params["actor"]`` acts).  The
+    return is ``sum_t mean_i r^i_t`` (D-92).
     """
-    obs, _ = env.reset(seed=int(seed))
+    obs, x0 = env.reset(seed=int(seed))
+    agents.start_episode(params, x0)
     total, t, done = 0.0, 0, False
     while not done:
-        res = env.step(agents.act(actor, obs, mean))
+        res = env.step(agents.act(params["actor"], obs, mean))
         t += 1
         raise_if_nonfinite(res.obs, "evaluation observation", t, env.agents)
         raise_if_nonfinite(res.rewards, "evaluation reward", t, env.agents)
@@ -188,26 +223,32 @@ def run_episode(
 def evaluate_policy(
     env,
     actor: FlatParams,
-    cfg: VM3ACConfig,
+    cfg,
     dims: Dims,
     seeds: ExecutionSeeds,
     episodes: int,
     exec_z: str = "zero",
     eval_action: str = "sample",
+    params: Mapping[str, FlatParams] | None = None,
 ) -> EvalResult:
     """Decentralized execution of ``actor`` for ``episodes`` episodes (one execution phase).
 
     The agents build their generators once from ``seeds`` (D-65, D-93) and
     keep them over the phase's episodes; episode k starts from
     ``env.reset(seed_k)`` with ``seed_k`` the k-th draw from ``seeds.env``.
+    ``cfg`` is the configuration of any algorithm of
+    :mod:`vm3ac_ref.algorithms`; ``params`` are the state's other buffers
+    where an episode latent needs them (MAVEN's learned ``p(z | x_0)`` reads
+    ``params["latent"]``); its ``"actor"`` is replaced by ``actor``.
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes: expected >= 1, got {episodes}")
     if eval_action not in EVAL_ACTIONS:
         raise ValueError(f"eval_action: expected one of {EVAL_ACTIONS}, got {eval_action!r}")
     agents = DecentralizedAgents(seeds, exec_z, dims, cfg)
+    buffers = {**(params or {}), "actor": actor}
     env_seeds = np.random.default_rng(seeds.env).integers(0, ENV_SEED_HIGH, size=int(episodes))
-    out = [run_episode(env, agents, actor, s, eval_action == "mean") for s in env_seeds]
+    out = [run_episode(env, agents, buffers, s, eval_action == "mean") for s in env_seeds]
     returns = np.array([r for r, _ in out], dtype=np.float64)  # (M,)
     lengths = np.array([t for _, t in out], dtype=np.int64)  # (M,)
     return EvalResult(returns=returns, lengths=lengths)

@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
 from vm3ac_ref.config import ALGOS, RunConfig, VM3ACConfig, resolve_config
@@ -47,6 +48,7 @@ from vm3ac_ref.networks import (
     Dims,
     Noise,
     latent_stack,
+    mlp_apply,
     n_latents,
     policy_forward,
     policy_input,
@@ -56,18 +58,17 @@ from vm3ac_ref.networks import (
     stack_input,
     v_input,
 )
-from vm3ac_ref.nn import mlp_forward
 from vm3ac_ref.optim import AdamConfig
 from vm3ac_ref.update import TrainState, compute_gradients, init_state, sample_noise, update_step
 
 FORMAT_NAME = "vm3ac-golden"
 FORMAT_VERSION = "1.0"  # D-130: major.minor; a reader accepts its own major only
 # D-134: default tolerances per dtype, |c - r| <= atol + rtol |r| elementwise.
-# float64: two correct float64 implementations differ by summation order and
-# libm rounding only (measured <= 3e-13 relative on every tensor of 3 steps,
-# docs/golden-format.md); 1e-9 leaves three decades of margin and still sees a
-# 1e-6 mistake.  float32: measured <= 2e-5 relative through Adam's amplification
-# of tiny gradients over 3 steps; 1e-3 / 1e-5 leaves margin and sees O(1e-3) bugs.
+# Measured against the PyTorch port (7 configurations, hidden 128x128, B = 128,
+# K = 3; docs/golden-format.md Sec. 8): correct float64 implementations use at
+# most 0.3% of (1e-9, 1e-12), which still sees a 1e-6 mistake 1000x over;
+# float32 (rounding amplified by Adam on tiny gradients) uses at most 8% of
+# (1e-3, 1e-5).  Integers (counters, indices) compare exactly.
 TOLERANCES: dict[str, tuple[float, float]] = {
     "float64": (1e-9, 1e-12),
     "float32": (1e-3, 1e-5),
@@ -320,7 +321,7 @@ def actor_intermediates(state: TrainState, batch: Batch, noise: Noise, cfg, dims
     out = {"actor/mu": mu, "actor/log_std": log_std, "actor/u": u, "actor/actions": aux.actions}
     out |= {"actor/log_pi": aux.log_pi, "actor/q1": aux.q1, "actor/q2": aux.q2}
     if cfg.uses_mi:
-        qxi_mu, _ = mlp_forward(actor.group("qxi"), qxi_input(batch.obs, aux.actions), "tanh")
+        qxi_mu, _ = mlp_apply(actor.group("qxi"), qxi_input(batch.obs, aux.actions), "tanh")
         out["actor/qxi_mean"] = qxi_mu.reshape(n, n - 1, *aux.actions.shape[1:])  # (N, N-1, B, A)
         out |= {"actor/log_q_b": aux.lam, "actor/log_q_a": aux.const.lam_a, "actor/mi": aux.mi}
     return out
@@ -450,10 +451,11 @@ def export_update_trace(config: RunConfig, dims: Dims, steps: int, command=None)
     noise_rng = np.random.default_rng(stream_seed(seed, "update"))
     batch_rng = np.random.default_rng(child_seed(np.random.SeedSequence(seed), BATCH_STREAM))
     trace = Trace(meta=_base_meta("update", config, dims, state, command) | {"steps": int(steps)})
-    for k in range(int(steps)):
-        batch = synthetic_batch(batch_rng, cfg.batch_size, dims, cfg.dtype)
-        noise = sample_noise(noise_rng, cfg.batch_size, dims, cfg)
-        state = trace_update(trace, f"update/{k}/", k, state, batch, noise, cfg, dims)
+    with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):  # D-135
+        for k in range(int(steps)):
+            batch = synthetic_batch(batch_rng, cfg.batch_size, dims, cfg.dtype)
+            noise = sample_noise(noise_rng, cfg.batch_size, dims, cfg)
+            state = trace_update(trace, f"update/{k}/", k, state, batch, noise, cfg, dims)
     return trace
 
 
@@ -560,10 +562,11 @@ def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, c
         train.check_env_name(config.train.env)
     env = (env_factory or train.default_env_factory)(config)
     try:
-        run = train.new_run(config, train.env_dims(env))
-        trace = Trace(meta=_base_meta("train", config, run.dims, run.state, command))
-        for _ in range(int(env_steps)):
-            _traced_advance(trace, run, env)
+        with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):  # D-135
+            run = train.new_run(config, train.env_dims(env))
+            trace = Trace(meta=_base_meta("train", config, run.dims, run.state, command))
+            for _ in range(int(env_steps)):
+                _traced_advance(trace, run, env)
     finally:
         env.close()
     if run.state.n_updates == 0:
@@ -703,6 +706,7 @@ def _structure(entries: list[dict], cand: Mapping[str, np.ndarray], select) -> l
 
 
 def _describe(entry: dict) -> str:
+    """``"dtype (shape)"`` of a manifest entry."""
     return f"{entry['dtype']} {tuple(entry['shape'])}"
 
 
@@ -780,11 +784,13 @@ def locate(dims, index, n_agents: int) -> str:
 
 
 def _where(check: TensorCheck) -> str:
+    """``"update k"`` or ``"environment step t"``."""
     head = check.name.split("/")[0]
     return f"{'environment step' if head == 'env' else head} {check.step}"
 
 
 def _first_report(first: TensorCheck, n_agents: int) -> list[str]:
+    """The report's lines on the first tensor beyond tolerance."""
     idx = "[" + ", ".join(map(str, first.worst)) + "]"
     return [
         f"FIRST TENSOR BEYOND TOLERANCE: {first.name}",

@@ -42,8 +42,9 @@ def log_q_pairs(
     a_tgt: np.ndarray,
     sigma_q: float,
 ):
-    """log q_xi^i(a^j | a^i, o^i, o^j) for every ordered pair (Sec. 4, notes 1.4 item 3).
+    """eq:qxiiij (Sec. 4.1): ``log q_xi^i(a^j | a^i, o^i, o^j)`` of every ordered pair (i, j).
 
+    Notes 1.4 item 3:
     ``lam[i, m, b] = -|a_tgt^j_b - mu^{i->j}_b|^2 / (2 sigma_q^2) - (A/2) log(2 pi sigma_q^2)``
     with ``j = partners[i, m]`` and ``mu^{i->j} = mu_xi^i([o^i, o^j, a_in^i, onehot_N(j)])``.
     ``a_in`` is the predicting agent's action (live in term (b)), ``a_tgt`` the
@@ -77,7 +78,7 @@ def log_q_pairs_backward(d_lam: np.ndarray, cache) -> tuple[dict[str, np.ndarray
 
 
 def term_a(lam: np.ndarray) -> np.ndarray:
-    """Term (a) of eq:qxiiij (Sec. 4.1) for every agent: ``lam_a[i, m] = lambda^{i|j}``.
+    """eq:qxiiij (Sec. 4.1), term (a) of every agent: ``lam_a[i, m] = lambda^{i|j}``.
 
     ``lambda^{i|j} = log q_xi^j(a^i | a^j, o^j, o^i)`` comes from agent j's net
     (erratum E11): it is ``lam[j, s]`` with ``s`` the slot of i among j's
@@ -91,7 +92,10 @@ def term_a(lam: np.ndarray) -> np.ndarray:
 
 
 def mi_term(lam: np.ndarray) -> np.ndarray:
-    """``M^i = sum_{j != i} [lambda^{i|j} + lambda^{j|i}]`` (notes 1.4 item 4); ``(N, N-1, B) -> (N, B)``."""
+    """The MI term ``M^i = sum_{j != i} [lambda^{i|j} + lambda^{j|i}]`` (notes 1.4 item 4).
+
+    Shapes: ``lam (N, N-1, B)`` -> ``(N, B)``.
+    """
     return (term_a(lam) + lam).sum(axis=1)  # (N, B)
 
 
@@ -120,7 +124,7 @@ def _nce_log_p(mu: np.ndarray, log_std: np.ndarray, eps: np.ndarray):
 
 
 def log_pi_estimate(mu: np.ndarray, log_std: np.ndarray, eps: np.ndarray, estimator: str):
-    """Estimator of ``log pi^i(a^i | o^i)`` of eq:practical_value / eq:loss_actor_va (Sec. 4.1).
+    """eq:monte_policy (Sec. 4.1): the estimate of ``log pi^i(a^i | o^i)`` in the losses.
 
     ``conditional`` (L = 1): ``log pi(a | o, z)`` with the generating z, whose
     negative mean estimates ``H(a | o, z) = H(a | o) - I(a; z | o)`` (notes 1.5 item 1).

@@ -91,7 +91,7 @@ def critic_target(
 def critic_loss(
     q: Mapping[str, np.ndarray], q_in: np.ndarray, q_hat: np.ndarray
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """eq:loss_critic1 (Sec. 4.1) for both critics: ``L_Q(theta^{i,k}) = (1/B) sum_b (Q - Q_hat)^2 / 2``.
+    """eq:loss_critic1 (Sec. 4.1), both critics: ``L_Q(theta^{i,k}) = mean_b (Q - Q_hat)^2 / 2``.
 
     ``q``: the 2N stacked critics (``critic.group("q")``, ``Q^{i,k}`` at
     ``(k-1) N + i``); ``q_in``: ``[x, a]`` with buffer actions, ``(B, X + N A)``
@@ -143,7 +143,7 @@ class ActorAux:
 
 
 def sample_actions(policy: Mapping[str, np.ndarray], obs: np.ndarray, noise: Noise, cfg):
-    """Reparameterised actions and the ``log pi`` estimate (eq:monte_policy, Sec. 4.1).
+    """eq:monte_policy (Sec. 4.1): reparameterised actions and the ``log pi`` estimate.
 
     ``a~^k = tanh(m_k + exp(l_k) eps^k)`` with ``[m_k, l_k]`` the heads at
     ``[o^k, z]``; the heads are also evaluated at ``z_extra`` for ``nce``
@@ -164,7 +164,7 @@ def sample_actions(policy: Mapping[str, np.ndarray], obs: np.ndarray, noise: Noi
 
 
 def sample_actions_backward(d_a: np.ndarray, d_logp: np.ndarray, cache) -> dict[str, np.ndarray]:
-    """Policy parameter gradients of :func:`sample_actions` given ``d_a (N, B, A)``, ``d_logp (N, B)``."""
+    """Policy gradients of :func:`sample_actions` from ``d_a (N, B, A)`` and ``d_logp (N, B)``."""
     p_cache, e_cache = cache
     d_mu4, d_ls4 = log_pi_backward(d_a, d_logp, e_cache)  # (N, L, B, A)
     n, n_lat, b, a_dim = d_mu4.shape
@@ -187,8 +187,8 @@ def _actor_forward(actor: FlatParams, critic: FlatParams, obs, x, noise, cfg, di
         lam, q_cache = log_q_pairs(actor.group("qxi"), obs, a, a_sg, cfg.sigma_q)  # term (b)
     lam_a = term_a(lam) if const is None else const.lam_a  # term (a): a value only
     q_actor = q1 if cfg.actor_q == "q1" else np.minimum(q1, q2)  # D-75
-    per_b = -q_actor + beta * log_pi - c * (lam_a + lam).sum(axis=1)  # (N, B)
-    mi = (lam_a + lam).sum(axis=1)  # (N, B)
+    mi = (lam_a + lam).sum(axis=1)  # M^i = sum_j [lambda^{i|j} + lambda^{j|i}], (N, B)
+    per_b = -q_actor + beta * log_pi - c * mi  # (N, B)
     aux = ActorAux(a, log_pi, q1, q2, lam, mi, ActorConstants(a_sg, lam_a))
     return per_b.mean(axis=1), aux, (s_cache, c1, c2, q_cache)
 
@@ -231,7 +231,8 @@ def actor_loss(
 ) -> tuple[np.ndarray, dict[str, np.ndarray], ActorAux]:
     """eq:loss_actor_va with eq:qxiiij (Sec. 4.1), minimised jointly over (phi^i, xi^i).
 
-    ``L^i = (1/B) sum_b [ -Q^{i,1}(x_b, a~^i_b(phi^i), sg(a~^{-i}_b)) + beta log pi^i(a~^i_b | o^i_b)
+    ``L^i = (1/B) sum_b [ -Q^{i,1}(x_b, a~^i_b(phi^i), sg(a~^{-i}_b))
+    + beta log pi^i(a~^i_b | o^i_b)
     - c sum_{j != i} ( sg(lambda^{i|j}_b) + lambda^{j|i}_b(phi^i, xi^i; sg(a~^j_b)) ) ]``
     (notes 1.4 item 7): term (a) ``lambda^{i|j}`` (agent j's net) is a constant,
     the gradient flows through term (b) only; the critics are frozen.

@@ -387,9 +387,3 @@ def qxi_input(obs: np.ndarray, a_in: np.ndarray) -> np.ndarray:
     e_j = np.broadcast_to(e_j[:, :, None], (n, n - 1, b, n))  # (N, N-1, B, N)
     inp = np.concatenate([o_i, o_j, a_i, e_j], axis=-1)  # (N, N-1, B, 2O + A + N)
     return inp.reshape(n, (n - 1) * b, inp.shape[-1])  # (N, (N-1) B, 2O + A + N)
-
-
-def qxi_action_rows(dims: Dims) -> np.ndarray:
-    """Rows of ``a^i`` in the q_xi input of every agent, ``(N, A)`` ints."""
-    rows = 2 * dims.obs_dim + np.arange(dims.act_dim)  # (A,)
-    return np.broadcast_to(rows, (dims.n_agents, dims.act_dim))  # (N, A)

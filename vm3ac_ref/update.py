@@ -48,6 +48,7 @@ __all__ = [
     "Dims",
     "Noise",
     "TrainState",
+    "check_state",
     "compute_gradients",
     "init_state",
     "policy_act",
@@ -117,7 +118,7 @@ def _flatten(layout: FlatParams, grads: Mapping[str, np.ndarray]) -> FlatParams:
 
 
 def _raise_if_nonfinite(name: str, values: np.ndarray) -> None:
-    """FloatingPointError naming ``name`` and the first agent (last axis) whose value is not finite."""
+    """FloatingPointError naming ``name`` and the first agent (last axis) that is not finite."""
     bad = ~np.isfinite(values)
     if np.any(bad):
         agent = int(np.argwhere(bad)[0][-1])
@@ -125,11 +126,28 @@ def _raise_if_nonfinite(name: str, values: np.ndarray) -> None:
 
 
 def _check_gradients(buf: str, grads: FlatParams, n_agents: int) -> None:
+    """FloatingPointError naming the tensor and agent of a non-finite gradient."""
+    if np.all(np.isfinite(grads.flat)):
+        return
     for name in grads.names():
         g = grads[name]
         if not np.all(np.isfinite(g)):
             agent = int(np.argwhere(~np.isfinite(g))[0][0]) % n_agents  # twin q: (k-1) N + i
             raise FloatingPointError(f"gradient {buf}/{name} is not finite for agent {agent}")
+
+
+def check_state(state: TrainState, dims: Dims, cfg: VM3ACConfig) -> None:
+    """ValueError unless every buffer has the layout of ``(dims, cfg)`` and dtype ``cfg.dtype``."""
+    layouts = buffer_layouts(dims, cfg)
+    buffers = {**state.params, "target": state.target}
+    if set(buffers) != set(layouts):
+        raise ValueError(f"state: expected buffers {sorted(layouts)}, got {sorted(buffers)}")
+    for k, lay in layouts.items():
+        if buffers[k].shapes != lay or buffers[k].flat.dtype != np.dtype(cfg.dtype):
+            raise ValueError(
+                f"state.{k}: expected the {cfg.algo} layout for {dims} in {cfg.dtype}, "
+                f"got {buffers[k].flat.dtype} {buffers[k].shapes}"
+            )
 
 
 def compute_gradients(
@@ -140,8 +158,11 @@ def compute_gradients(
     Returns ``(grads, losses)``: ``grads["actor"], grads["critic"]`` flat like
     ``state.params``; ``losses`` holds ``loss_actor (N,)``, ``loss_v (N,)``,
     ``loss_q (2, N)``, ``log_pi (N, B)``, ``mi (N, B)``, ``v_hat (N, B)``, ``q_hat (N, B)``.
-    Raises FloatingPointError naming the quantity and agent of a non-finite loss.
+    Raises ValueError on a malformed state, batch or noise (D-76) and
+    FloatingPointError naming the quantity and agent of a non-finite loss (D-74).
     """
+    check_state(state, dims, cfg)
+    check_noise(noise, dims, cfg, check_batch(batch, dims, cfg.dtype))
     actor, critic = state.params["actor"], state.params["critic"]
     N, cen = dims.n_agents, cfg.centralized
     c = cfg.mi_coefficient(N)
@@ -167,7 +188,7 @@ def compute_gradients(
 
 # -------------------------------------------------------------------- step
 def polyak_targets(state: TrainState, cfg: VM3ACConfig) -> TrainState:
-    """``psi_bar <- tau psi + (1 - tau) psi_bar`` for every agent (notes 1.4 item 8); a new state."""
+    """``psi_bar <- tau psi + (1 - tau) psi_bar``, every agent (notes 1.4 item 8); a new state."""
     critic = state.params["critic"]
     v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, same layout as the target
     new_target = state.target.with_flat(polyak_update(state.target.flat, v_now, cfg.tau))
@@ -185,9 +206,7 @@ def update_step(
     ``loss_v``, ``loss_q``, ``loss_actor``, ``entropy`` (``-mean log pi``),
     ``log_q`` (``mean M^i``), ``v_hat``, ``q_hat``.
     """
-    B = check_batch(batch, dims, cfg.dtype)
-    check_noise(noise, dims, cfg, B)
-    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
+    grads, losses = compute_gradients(state, batch, noise, cfg, dims)  # validates the inputs
     adam_cfg = AdamConfig(lr=cfg.lr)
     params, adam = {}, {}
     for k in OPTIMIZERS:  # the two optimizers, not agents
@@ -244,6 +263,7 @@ def state_to_arrays(state: TrainState) -> dict[str, np.ndarray]:
 
 
 def _read_vector(arrays: Mapping[str, np.ndarray], key: str, layout, dtype) -> np.ndarray:
+    """A copy of ``arrays[key]``, checked to be a ``dtype`` vector of ``layout``'s total size."""
     if key not in arrays:
         raise ValueError(f"state_from_arrays: missing array {key!r}")
     vec = np.asarray(arrays[key])

@@ -210,7 +210,7 @@ class Port:
         """Every intermediate and loss of one step; returns (record, actor loss, critic loss)."""
         rec = self.policy(batch["obs"], noise)
         a, N = rec["actions"], self.dims["n_agents"]
-        beta, c, gamma = self.der["temperature"], self.der["mi_coefficient"], self.cfg["gamma"]
+        beta, c = self.der["temperature"], self.der["mi_coefficient"]
         q1, q2 = [], []
         for i in range(N):  # own action live, the others stop-gradient (notes 1.5 item 5)
             acts = [a[j] if j == i else a[j].detach() for j in range(N)]
@@ -279,7 +279,6 @@ class Port:
     # ------------------------------------------------------------- record
     def snapshot(self, prefix: str, when: str) -> dict[str, np.ndarray]:
         """Parameters (before) or Adam state then parameters (after), by the format's names."""
-        out: dict[str, np.ndarray] = {}
         params = {"actor": self.params["actor"], "critic": self.params["critic"]}
         params["target"] = self.target
         adam = {}
@@ -296,7 +295,14 @@ class Port:
         return {k: to_numpy(v) for k, v in ordered.items()}
 
     def record(self, prefix, batch, noise, rec, grads) -> dict[str, np.ndarray]:
-        out = {f"{prefix}batch/{k}": v for k, v in batch.items()}
+        """The step's inputs, intermediates and gradients under the format's names.
+
+        A training-run trace's ``replay/*`` tensors (inputs of the loop, not
+        of the update) are passed through unchanged.
+        """
+        replay = f"{prefix}replay/"
+        out = {k: v for k, v in self.arrays.items() if k.startswith(replay)}
+        out |= {f"{prefix}batch/{k}": v for k, v in batch.items()}
         out |= {f"{prefix}noise/{k}": v for k, v in noise.items()}
         out |= {f"{prefix}{k if '/' in k else 'actor/' + k}": v for k, v in rec.items()}
         out |= {f"{prefix}grad/{b}/{k}": g for b, gs in grads.items() for k, g in gs.items()}
