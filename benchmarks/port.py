@@ -34,7 +34,9 @@ WARMUP = 2  # untimed steps first (allocation, torch's first-call overheads)
 
 def load_port():
     """The example port as a module, or None when torch is not installed."""
-    if importlib.util.find_spec("torch") is None:
+    try:
+        import torch  # noqa: F401
+    except ImportError:
         return None
     spec = importlib.util.spec_from_file_location("torch_port", PORT_PATH)
     module = importlib.util.module_from_spec(spec)

@@ -38,9 +38,8 @@ MONO_TOL = 1e-10
 LIMIT_TOL = 1e-9
 # The SciPy oracle (BFGS, gtol 1e-9) reaches F to ~1e-12; the closed form may not be beaten.
 ORACLE_F_TOL = 1e-9
-# Where F_s is strictly concave with temperature >= 0.1 the maximiser is unique and
-# BFGS locates it to ~1e-6 in pi.
-ORACLE_PI_TOL = 1e-4
+# Where F_s is T-strongly concave (T >= 0.1), F* - F(pi) >= (T/2) ||pi - pi*||_1^2, so the
+# closed form must lie within sqrt(2 (F* - F_oracle) / T) of the oracle's policy.
 MIN_STRICT_TEMPERATURE = 0.1
 # Alternating [q, pi] rounds at Z = 1 contract log pi by (N - 1) / N <= 2/3 per round:
 # 100 rounds leave (2/3)^100 ~ 2e-18 of an initial log-error <= 14 (floor 1e-6).
@@ -142,8 +141,10 @@ def test_lemma2_closed_form_at_one_latent_is_the_joint_argmax(inst, data):
         f_rand, _ = _oracle_objective(inst, i, q_old[i], 3.0 * rng.standard_normal(res.x.shape))
         assert np.all(f_best >= f_rand - ORACLE_F_TOL * scale)
     temperature = o.entropy_weight - (g.n_agents - 1) * o.log_q_weight(g.n_agents)
-    if temperature >= MIN_STRICT_TEMPERATURE:
-        assert np.max(np.abs(best.tables[i] - oracle_policy.tables[i])) <= ORACLE_PI_TOL
+    if temperature >= MIN_STRICT_TEMPERATURE:  # F_s is T-strongly concave in ||.||_1 (Pinsker)
+        l1 = np.abs(best.tables[i] - oracle_policy.tables[i]).sum(axis=(1, 2))  # (S,)
+        slack = f_best - f_oracle + ORACLE_F_TOL * scale  # (S,)
+        assert np.all(l1**2 <= 2.0 * slack / temperature)
 
 
 @settings(max_examples=N_SOLVER_EXAMPLES)

@@ -51,22 +51,24 @@ DEFAULT_BA_SWEEPS = 20
 def tempered_softmax(x: np.ndarray, temperature: float, log_prior: np.ndarray | None = None):
     """``softmax(log_prior + x / T)`` over the last axis, stable for any ``T > 0``.
 
-    ``x`` may hold ``-inf`` (probability 0); a row that is all ``-inf`` is an
-    error.  The row maximum is subtracted before dividing, so ``x / T`` never
-    overflows upward; a downward overflow is ``exp(-inf) = 0`` by design.
+    ``x`` and ``log_prior`` may hold ``-inf`` (probability 0); a row without a
+    finite ``log_prior + x`` entry is an error.  The maximum of ``x`` over the
+    prior's support is subtracted before dividing, so ``x / T`` never
+    overflows upward and the row's best supported entry stays finite even for
+    subnormal ``T``; a downward overflow is ``exp(-inf) = 0`` by design.
     """
     if not temperature > 0.0:
         raise ValueError(f"temperature: expected > 0, got {temperature}")
-    x_max = x.max(axis=-1, keepdims=True)  # (..., 1)
-    if not np.all(np.isfinite(x_max)) or np.any(np.isnan(x)):
-        raise ValueError("tempered_softmax: a row has no finite entry (all -inf) or holds NaN/+inf")
+    if np.any(np.isnan(x)) or np.any(x == np.inf):
+        raise ValueError("tempered_softmax: x holds NaN or +inf")
+    prior = np.zeros_like(x) if log_prior is None else log_prior  # (..., A)
+    x_on = np.where(prior > -np.inf, x, -np.inf)  # (..., A) x on the prior's support
+    x_max = x_on.max(axis=-1, keepdims=True)  # (..., 1)
+    if not np.all(np.isfinite(x_max)):
+        raise ValueError("tempered_softmax: a row has no finite entry of log_prior + x / T")
     with np.errstate(over="ignore"):  # (x - max) / T <= 0; overflow to -inf means exp = 0
-        y = (x - x_max) / temperature  # (..., A)
-    if log_prior is not None:
-        y = y + log_prior
-    y_max = y.max(axis=-1, keepdims=True)  # (..., 1)
-    if not np.all(np.isfinite(y_max)):
-        raise ValueError("tempered_softmax: log_prior + x / T is -inf on a whole row")
+        y = prior + (x_on - x_max) / temperature  # (..., A)
+    y_max = y.max(axis=-1, keepdims=True)  # (..., 1), finite: the support's argmax
     e = np.exp(y - y_max)  # (..., A)
     return e / e.sum(axis=-1, keepdims=True)
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from vm3ac_ref.buffer import FIELDS, ReplayBuffer
+from vm3ac_ref.buffer import FIELDS, NO_LATENT, ReplayBuffer
 from vm3ac_ref.networks import Dims
 
 DIMS = Dims(n_agents=3, obs_dim=4, act_dim=2, x_dim=5)
@@ -26,6 +26,7 @@ def _transition(k: int, dims: Dims = DIMS):
         obs_next=base + 400 + np.arange(N * O, dtype=np.float64).reshape(N, O),
         terminated=k % 3 == 0,
         truncated=k % 3 == 1,
+        latent=k % 4,
     )
 
 
@@ -127,3 +128,24 @@ def test_bad_inputs_raise_naming_the_field():
     buf.add(**t)
     with pytest.raises(ValueError, match="batch_size"):
         buf.sample(np.random.default_rng(0), 0)
+
+
+# ------------------------------------------------------------- episode latents
+def test_sample_with_latent_is_sample_plus_the_stored_latents_of_the_same_draw():
+    buf = _filled(10, 13)  # wrapped: slot s holds transition 10 + s for s < 3
+    batch, latent = buf.sample_with_latent(np.random.default_rng(7), 9)
+    same = buf.sample(np.random.default_rng(7), 9)
+    for name in ("x", "obs", "actions", "rewards", "x_next", "obs_next", "terminated"):
+        assert np.array_equal(getattr(batch, name), getattr(same, name))
+    ids = np.round(batch.x[:, 0] / 1000).astype(int)  # (B,) the transitions drawn
+    assert latent.dtype == np.int64 and latent.tolist() == [k % 4 for k in ids]
+
+
+def test_latent_defaults_to_none_and_must_be_an_int():
+    buf = ReplayBuffer(4, DIMS, "float64")
+    t = {k: v for k, v in _transition(2).items() if k != "latent"}
+    buf.add(**t)
+    assert buf.arrays["latent"][0] == NO_LATENT == -1
+    for bad in (1.0, True, "1"):
+        with pytest.raises(ValueError, match="latent"):
+            buf.add(**t, latent=bad)

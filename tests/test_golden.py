@@ -468,3 +468,29 @@ def test_format_document_lists_every_kind():
         assert f"`update/<k>/{kind}`" in doc, kind
     for when in ("before", "after", "grad", "adam_m", "adam_v", "adam_t"):
         assert when in doc
+
+
+def test_the_package_never_imports_torch():
+    """D-139: importing every module of vm3ac_ref (and the golden CLI parser) loads no torch."""
+    import subprocess
+    import sys
+
+    code = (
+        "import importlib, pkgutil, sys, vm3ac_ref\n"
+        "for m in pkgutil.walk_packages(vm3ac_ref.__path__, 'vm3ac_ref.'):\n"
+        "    if not m.name.endswith('__main__'):\n"
+        "        importlib.import_module(m.name)\n"
+        "from vm3ac_ref import cli\n"
+        "cli.build_parser().parse_args(['golden', 'compare', 'a', 'b'])\n"
+        "print('torch' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "False"
+
+
+def test_baseline_configurations_are_refused():
+    """MADDPG has its own module and losses: a golden trace of it is refused by name."""
+    config = resolve_config("cn3", "maddpg", {"hidden": "8", "batch_size": 4})
+    with pytest.raises(ValueError, match="VM3ACConfig"):
+        golden.export_update_trace(config, DIMS, 1)

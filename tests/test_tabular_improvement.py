@@ -15,7 +15,7 @@ from scipy.optimize import minimize
 from scipy.special import softmax
 
 from tabular import improvement as tm
-from tabular.evaluation import Objective, entropy_term, evaluate_state_values
+from tabular.evaluation import Objective, entropy_term, evaluate_state_values, safe_log
 from tabular.games import random_game
 from tabular.information import entropy, exact_conditional, exact_q, random_q
 from tabular.policies import LatentPolicy, random_policy, with_agent
@@ -59,15 +59,21 @@ def test_tempered_softmax_matches_scipy_and_survives_extreme_inputs():
         assert np.array_equal(out, [[1.0, 0.0, 0.0]])
         out = tm.tempered_softmax(np.array([[-np.inf, 2.0, 2.0]]), 1.0)
         assert np.allclose(out, [[0.0, 0.5, 0.5]], atol=EXACT)
+        # subnormal T: the best entry on the prior's support wins, not the unsupported max
+        out = tm.tempered_softmax(
+            np.array([[5.0, 1.0, 2.0]]), 5e-324, safe_log(np.array([[0, 1, 1.0]]))
+        )
+        assert np.array_equal(out, [[0.0, 0.0, 1.0]])
     for bad, message in [
         (np.array([[-np.inf, -np.inf]]), "no finite entry"),
         (np.array([[np.nan, 1.0]]), "NaN"),
+        (np.array([[np.inf, 1.0]]), "NaN or \\+inf"),
     ]:
         with pytest.raises(ValueError, match=message):
             tm.tempered_softmax(bad, 1.0)
     with pytest.raises(ValueError, match="temperature"):
         tm.tempered_softmax(x, 0.0)
-    with pytest.raises(ValueError, match="whole row"):
+    with pytest.raises(ValueError, match="no finite entry"):
         tm.tempered_softmax(np.zeros((1, 2)), 1.0, np.full((1, 2), -np.inf))
 
 

@@ -1,10 +1,13 @@
 """vm3ac_ref.train: Algorithm 1's loop, its randomness, checkpoints, exact resume, failures."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from threadpoolctl import threadpool_info
 
 import vm3ac_ref
+from vm3ac_ref import algorithms
 from tests.coordination_game import ProductGame
 from vm3ac_ref import train as T
 from vm3ac_ref.config import ALGOS, PAPER_PRESETS, resolve_config
@@ -124,14 +127,15 @@ def test_per_episode_targets_move_only_at_episode_ends(tmp_path):
 
 def test_evals_rows_hold_mean_losses_since_the_previous_row(tmp_path, monkeypatch):
     seen = []
-    real = T.update_step
+    real = algorithms.ALGORITHMS["vm3ac"]
 
     def recording(*args):
-        state, info = real(*args)
+        state, info = real.update_step(*args)
         seen.append((args[0].n_updates, info))
         return state, info
 
-    monkeypatch.setattr(T, "update_step", recording)
+    patched = dataclasses.replace(real, update_step=recording)
+    monkeypatch.setitem(algorithms.ALGORITHMS, "vm3ac", patched)
     cfg = tiny(PRODUCT, total_steps=40, warmup_steps=15, eval_every=10, z_dim=2, eval_episodes=3)
     T.train(cfg, tmp_path / "r")
     header, rows = read_csv(tmp_path / "r" / T.EVALS)
@@ -320,9 +324,9 @@ def test_trained_vm3ac_beats_the_random_policy_on_the_product_game(tmp_path):
     )
     run = T.train(cfg, tmp_path / "r")
     env = ArrayEnv(ProductGame())
-    trained = T.evaluate_actor(cfg, run.dims, run.state.params["actor"], env, 0).returns
+    trained = T.evaluate_actor(cfg, run.dims, run.state.params, env, 0).returns
     untrained_state = T.new_run(cfg, run.dims).state
-    untrained = T.evaluate_actor(cfg, run.dims, untrained_state.params["actor"], env, 0).returns
+    untrained = T.evaluate_actor(cfg, run.dims, untrained_state.params, env, 0).returns
     rng = np.random.default_rng(12345)
     random = []
     for _ in range(episodes):

@@ -381,7 +381,7 @@ def resolve_config(env: str, algo: str = "vm3ac", overrides: Mapping[str, object
             train_values[name] = value
         else:
             raise ValueError(
-                f"override {key!r}: not a field of {kind.__name__} (algo {algo!r}) or of "
+                f"override {key!r}: unknown field for {kind.__name__} (algo {algo!r}) and "
                 f"TrainConfig; algorithm fields {sorted(algo_names)}, "
                 f"training fields {sorted(train_names)}"
             )

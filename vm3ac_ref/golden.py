@@ -39,7 +39,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
-from vm3ac_ref.config import ALGOS, RunConfig, VM3ACConfig, resolve_config
+from vm3ac_ref.config import VM3AC_ALGOS, RunConfig, VM3ACConfig, resolve_config
 from vm3ac_ref.evaluate import child_seed
 from vm3ac_ref.io import atomic_write_bytes, write_json
 from vm3ac_ref.losses import actor_loss
@@ -234,36 +234,32 @@ _STEP_KINDS: dict[str, tuple[tuple[str, ...], str, str]] = {
     "critic/q": (("C", "N", "B"), "Q^{i,k}(x, a) at buffer actions", "eq:loss_critic1"),
     "loss/q": (("C", "N"), "critic loss of Q^{i,k}", "eq:loss_critic1 (Sec. 4.1)"),
 }
-_MI_KINDS = ("actor/qxi_mean", "actor/log_q_b", "actor/log_q_a", "actor/mi")
+_EQUATIONS = {
+    "before": "D-03 (initialisation), then the previous step's after",
+    "after": "Adam (D-04); target: Polyak average (Algorithm 1, D-63)",
+    "grad": "d loss / d parameter: eq:loss_actor_va (actor), "
+    "eq:practical_value + eq:loss_critic1 (critic)",
+    "adam": "Adam, Kingma & Ba with bias correction (D-04)",
+}
 
 
-def _param_doc(buf: str, name: str, when: str) -> tuple[tuple[str, ...], str, str]:
-    """``(dims, meaning, equation)`` of a parameter-shaped tensor ``buf`` ``name``."""
+def _param_doc(buf: str, name: str, what: str, equation: str) -> tuple[tuple[str, ...], str, str]:
+    """``(dims, meaning, equation)`` of the parameter-shaped tensor ``name`` of ``buf``."""
     net, tensor = name.split("/")
     layer = int(tensor[1:])
     dims = (_STACK_DIM[net], f"in{layer}" if tensor[0] == "W" else "1", f"out{layer}")
     part = "weight (y = x W + b)" if tensor[0] == "W" else "bias"
     who = "target value nets V_psibar^i" if buf == "target" else _NETS[net]
-    return dims, f"{when}: {who}, layer {layer} {part}", _PARAM_EQUATIONS[when]
-
-
-_PARAM_EQUATIONS = {
-    "parameters before the step": "D-03 (init), then the previous step",
-    "parameters after the step": "Adam (D-04); target: Polyak (Algorithm 1, D-63)",
-    "gradient": "d loss / d parameter: eq:loss_actor_va (actor), "
-    "eq:practical_value + eq:loss_critic1 (critic)",
-    "Adam first moment m": "D-04 (Kingma & Ba), after the step unless 'before'",
-    "Adam second moment v": "D-04 (Kingma & Ba), after the step unless 'before'",
-}
+    return dims, f"{what}: {who}, layer {layer} {part}", equation
 
 
 # ======================================================== one traced step
-def _add_params(trace: Trace, prefix: str, step, head: str, state: TrainState, when: str):
-    """Every parameter tensor of ``state`` (actor, critic, target) under ``head/``."""
+def _add_params(trace: Trace, prefix: str, step, head: str, state: TrainState) -> None:
+    """Every parameter tensor of ``state`` (actor, critic, target) under ``head/`` (D-138)."""
     bufs = {**state.params, "target": state.target}
     for buf, flat in bufs.items():
         for name in flat.names():
-            doc = _param_doc(buf, name, when)
+            doc = _param_doc(buf, name, f"parameters {head} the step", _EQUATIONS[head])
             trace.add(prefix, step, f"{head}/{buf}/{name}", flat[name], doc)
 
 
@@ -273,9 +269,9 @@ def _add_adam(trace: Trace, prefix: str, step, head: str, state: TrainState) -> 
         layout = state.params[k]
         for moment in ("m", "v"):
             moments = layout.with_flat(getattr(state.adam[k], moment))
-            when = f"Adam {'first' if moment == 'm' else 'second'} moment {moment}"
+            what = f"Adam {'first' if moment == 'm' else 'second'} moment {moment} {head} the step"
             for name in layout.names():
-                doc = _param_doc(k, name, when)
+                doc = _param_doc(k, name, what, _EQUATIONS["adam"])
                 trace.add(prefix, step, f"{head}/adam_{moment}/{k}/{name}", moments[name], doc)
         doc = ((), f"Adam step counter t of the {k} optimizer", "D-04")
         trace.add(prefix, step, f"{head}/adam_t/{k}", np.int64(state.adam[k].t), doc)
@@ -361,13 +357,13 @@ def trace_update(
 ) -> TrainState:
     """Append every tensor of one gradient step to ``trace``; return the new state.
 
-    Order (docs/golden-format.md, "Order"): inputs (batch, noise), parameters
+    Order (docs/golden-format.md Sec. 4; what is recorded: D-137): inputs, parameters
     and Adam state before, intermediates, gradients, Adam state after,
-    parameters after.  Gradients and losses are ``update.compute_gradients``'s;
+    parameters after (batch, noise first).  Gradients and losses are ``update.compute_gradients``'s;
     the new state is ``update.update_step``'s own.
     """
     _add_inputs(trace, prefix, step, batch, noise)
-    _add_params(trace, prefix, step, "before", state, "parameters before the step")
+    _add_params(trace, prefix, step, "before", state)
     _add_adam(trace, prefix, step, "before", state)
     grads, losses = compute_gradients(state, batch, noise, cfg, dims)
     values = actor_intermediates(state, batch, noise, cfg, dims)
@@ -376,11 +372,11 @@ def trace_update(
         trace.add(prefix, step, kind, value, _STEP_KINDS[kind])
     for k in OPTIMIZERS:
         for name in grads[k].names():
-            doc = _param_doc(k, name, "gradient")
+            doc = _param_doc(k, name, "gradient", _EQUATIONS["grad"])
             trace.add(prefix, step, f"grad/{k}/{name}", grads[k][name], doc)
     new_state, _ = update_step(state, batch, noise, cfg, dims)
     _add_adam(trace, prefix, step, "after", new_state)
-    _add_params(trace, prefix, step, "after", new_state, "parameters after the step")
+    _add_params(trace, prefix, step, "after", new_state)
     return new_state
 
 
@@ -403,6 +399,15 @@ def synthetic_batch(rng: np.random.Generator, batch_size: int, dims: Dims, dtype
     terminated = (rng.random(B) < TERMINATED_P).astype(np.float64)  # (B,)
     arrays = (x, obs, actions, rewards, x_next, obs_next, terminated)
     return Batch(*(a.astype(dt) for a in arrays))
+
+
+def check_config(config: RunConfig) -> None:
+    """Golden traces cover VM3-AC and its reductions (one code path); refuse anything else."""
+    if not isinstance(config, RunConfig) or not isinstance(config.algo, VM3ACConfig):
+        got = type(getattr(config, "algo", config)).__name__
+        raise ValueError(
+            f"golden traces: expected a RunConfig of one of {VM3AC_ALGOS} (VM3ACConfig), got {got}"
+        )
 
 
 def _base_meta(mode: str, config: RunConfig, dims: Dims, state: TrainState, command) -> dict:
@@ -444,6 +449,7 @@ def export_update_trace(config: RunConfig, dims: Dims, steps: int, command=None)
     """
     from vm3ac_ref.train import stream_seed
 
+    check_config(config)
     if isinstance(steps, bool) or int(steps) < 1:
         raise ValueError(f"steps: expected an int >= 1, got {steps!r}")
     cfg, seed = config.algo, config.train.seed
@@ -556,6 +562,7 @@ def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, c
     """
     from vm3ac_ref import train
 
+    check_config(config)
     if isinstance(env_steps, bool) or int(env_steps) < 1:
         raise ValueError(f"env_steps: expected an int >= 1, got {env_steps!r}")
     if env_factory is None:
@@ -879,7 +886,7 @@ def add_golden_subparser(subparsers) -> argparse.ArgumentParser:
     e = sub.add_parser("export", help="write STEM.npz and STEM.json")
     e.add_argument("--out", required=True, help="trace stem (writes STEM.npz and STEM.json)")
     e.add_argument("--env", default="cn3", help="environment / preset (default cn3)")
-    e.add_argument("--algo", choices=ALGOS, default="vm3ac")
+    e.add_argument("--algo", choices=VM3AC_ALGOS, default="vm3ac")
     e.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     e.add_argument("--mode", choices=("update", "train"), default="update")
     e.add_argument("--steps", type=int, help=f"K gradient steps, update mode (default {STEPS})")

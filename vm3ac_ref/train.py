@@ -3,26 +3,36 @@
 Per environment step (decision D-64 for the schedule):
 
 1. at an episode start, ``env.reset(seed)`` with the seed drawn from the
-   environment stream;
+   environment stream, then the episode latent ``k`` (``episode_latent``:
+   none for VM3-AC and MADDPG, MAVEN's categorical z from the latent stream);
 2. the action: uniform on [-1, 1] during the first ``warmup_steps`` steps,
-   then ``a^i_t ~ pi^i(. | o^i_t, z_t)`` with one fresh shared
-   ``z_t ~ N(0, I)`` per step (L = 1, Algorithm 1);
-3. the transition ``(x, o, a, r, x', o', terminated, truncated)`` is stored;
+   then ``a^i_t ~ pi^i(. | o^i_t, z_t)`` with the step's shared latent
+   ``z_t`` (``step_latent``: one fresh ``z_t ~ N(0, I)`` per step, L = 1,
+   Algorithm 1; MAVEN: ``onehot(k)``) and the exploration stream's ``eps``;
+3. the transition ``(x, o, a, r, x', o', terminated, truncated, k)`` is stored;
 4. after ``warmup_steps`` steps, every ``update_every`` steps,
-   ``updates_per_block`` gradient steps (``update.update_step``, whose Polyak
+   ``updates_per_block`` gradient steps (``update_step``, whose Polyak
    update runs per step when ``target_update = "per_step"``);
 5. at an episode end, ``polyak_targets`` when ``target_update = "per_episode"``
-   (Algorithm 1's placement, D-96);
+   (Algorithm 1's placement, D-96), then ``on_episode_end`` (MAVEN's
+   learned latent policy, D-144);
 6. every ``eval_every`` steps, decentralized execution
    (:mod:`vm3ac_ref.evaluate`); every ``checkpoint_every`` steps and at the
    end, a checkpoint.
+
+The algorithm (``config.algo.algo``) is a record of
+:mod:`vm3ac_ref.algorithms`: its module's ``init_state``, ``sample_noise``,
+``update_step``, ``polyak_targets``, ``policy_act``, checkpoint functions
+and the hooks named above, so the loop is the same for every algorithm
+(D-140).
 
 Randomness (design.md): one root seed; the streams of ``STREAMS`` are its
 ``SeedSequence`` children, one per consumer, so changing how one consumer
 draws never shifts another's numbers (D-94).  A checkpoint holds every
 generator's state, the networks and Adam moments, the replay buffer, the
-counters and the current episode's reset seed and actions: resuming replays
-that episode's actions from its reset (the environments are deterministic
+counters and the current episode's reset seed, first input x_0, latent,
+return so far and actions: resuming replays that episode's actions from its
+reset (the environments are deterministic
 given the seed; the replay checks it) and then continues bitwise as if never
 stopped (D-95).  A non-finite observation, reward or loss stops training
 with a ``FloatingPointError`` naming the quantity, the step and the agent;
@@ -42,6 +52,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
+from vm3ac_ref.algorithms import Algorithm, algorithm_for
 from vm3ac_ref.buffer import ReplayBuffer
 from vm3ac_ref.config import RunConfig
 from vm3ac_ref.envs.registry import env_names, make_array_env
@@ -62,16 +73,7 @@ from vm3ac_ref.io import (
     write_npz,
 )
 from vm3ac_ref.networks import Dims
-from vm3ac_ref.update import (
-    TrainState,
-    init_state,
-    policy_act,
-    polyak_targets,
-    sample_noise,
-    state_from_arrays,
-    state_to_arrays,
-    update_step,
-)
+from vm3ac_ref.update import TrainState
 
 # D-94: the root seed's SeedSequence children, by index.  New consumers are
 # appended, never inserted, so existing streams keep their numbers.
@@ -84,7 +86,8 @@ EVAL_HEADER = ("step", "wall_time", "return_mean", "return_std", *LOSS_KEYS)
 CHECKPOINT = "checkpoint.npz"
 CONFIG = "config.json"
 EVALS = "evals.csv"
-CHECKPOINT_FORMAT = 1
+# 2: the buffer's episode latent, the episode's x_0, latent and return (D-143, D-147).
+CHECKPOINT_FORMAT = 2
 # Minimum seconds between two progress lines on stderr.
 PROGRESS_INTERVAL = 5.0
 
@@ -130,11 +133,30 @@ def env_dims(env) -> Dims:
 # ---------------------------------------------------------------------- run state
 @dataclass
 class Episode:
-    """The episode in progress: its reset seed, actions so far (for replay, D-95), o_t, x_t."""
+    """The episode in progress (D-95, D-147).
+
+    Attributes
+    ----------
+    seed : int
+        Its reset seed.
+    obs, x : ndarray
+        ``o_t (N, O)`` and ``x_t (X,)``, the current observations and input.
+    x0 : ndarray
+        ``x_0 (X,)`` in the run's dtype, the episode's first centralized input.
+    latent : int
+        Its latent k (``NO_LATENT`` for algorithms without one).
+    ret : ndarray
+        ``(N,)`` each agent's undiscounted return so far (float64).
+    actions : list of ndarray
+        The actions ``(N, A)`` taken so far (replayed on resume).
+    """
 
     seed: int
     obs: np.ndarray
     x: np.ndarray
+    x0: np.ndarray
+    latent: int
+    ret: np.ndarray
     actions: list[np.ndarray] = field(default_factory=list)
 
 
@@ -162,11 +184,17 @@ class Run:
         """Seconds of training so far, over every session of the run."""
         return self.wall_before + (time.monotonic() - self.started)
 
+    @property
+    def alg(self) -> Algorithm:
+        """The run's algorithm: its module's functions and loop hooks (D-140)."""
+        return algorithm_for(self.config.algo)
+
 
 def new_run(config: RunConfig, dims: Dims) -> Run:
     """A fresh run: networks from the init stream, an empty buffer, generators at their seeds."""
     seed = config.train.seed
-    state = init_state(np.random.default_rng(stream_seed(seed, "init")), dims, config.algo)
+    init = algorithm_for(config.algo).init_state
+    state = init(np.random.default_rng(stream_seed(seed, "init")), dims, config.algo)
     buffer = ReplayBuffer(config.train.buffer_size, dims, config.algo.dtype)
     rngs = {k: np.random.default_rng(stream_seed(seed, k)) for k in GENERATOR_STREAMS}
     return Run(config=config, dims=dims, state=state, buffer=buffer, rngs=rngs)
@@ -174,24 +202,33 @@ def new_run(config: RunConfig, dims: Dims) -> Run:
 
 # --------------------------------------------------------------------- one step
 def choose_action(run: Run, obs: np.ndarray) -> np.ndarray:
-    """``a_t (N, A)``: uniform during warm-up (D-64), else the policy with a fresh shared z_t."""
-    N, A, dtype = run.dims.n_agents, run.dims.act_dim, np.dtype(run.config.algo.dtype)
-    explore = run.rngs["explore"]
+    """``a_t (N, A)``: uniform during warm-up (D-64), else the policy at the step's shared z_t.
+
+    ``z_t`` is the algorithm's ``step_latent`` from the latent stream (a
+    fresh Gaussian, or MAVEN's episode one-hot); ``eps`` comes from the
+    exploration stream (MADDPG: its Gaussian exploration noise, D-111).
+    """
+    N, A, cfg = run.dims.n_agents, run.dims.act_dim, run.config.algo
+    dtype, explore, alg = np.dtype(cfg.dtype), run.rngs["explore"], run.alg
     if run.step < run.config.train.warmup_steps:  # D-64
         return explore.uniform(-1.0, 1.0, size=(N, A)).astype(dtype)  # (N, A)
-    z = run.rngs["latent"].standard_normal((1, run.config.algo.latent_dim), dtype=dtype)  # (1, Z)
+    z = alg.step_latent(run.rngs["latent"], run.episode.latent, cfg)  # (1, Z)
     eps = explore.standard_normal((N, 1, A), dtype=dtype)  # (N, 1, A)
     o = np.asarray(obs, dtype=dtype)[:, None, :]  # (N, 1, O)
-    return policy_act(run.state.params["actor"], o, z, eps, run.config.algo, run.dims)[:, 0]
+    return alg.policy_act(run.state.params["actor"], o, z, eps, cfg, run.dims)[:, 0]
 
 
 def start_episode(run: Run, env) -> None:
-    """Reset the environment with a seed from the environment stream."""
+    """Reset with a seed from the environment stream; draw the episode latent (D-142)."""
     seed = int(run.rngs["env"].integers(0, ENV_SEED_HIGH))  # D-94
     obs, x = env.reset(seed=seed)
     raise_if_nonfinite(obs, "observation", run.step, env.agents)
     raise_if_nonfinite(x, "centralized input x", run.step, env.agents)
-    run.episode = Episode(seed=seed, obs=np.asarray(obs), x=np.asarray(x))
+    cfg = run.config.algo
+    x0 = np.asarray(x, dtype=cfg.dtype)  # (X,)
+    k = run.alg.episode_latent(run.rngs["latent"], run.state.params, x0, cfg, run.dims)
+    ret = np.zeros(run.dims.n_agents)  # (N,)
+    run.episode = Episode(seed, np.asarray(obs), np.asarray(x), x0, int(k), ret)
 
 
 def env_step(run: Run, env) -> bool:
@@ -205,27 +242,50 @@ def env_step(run: Run, env) -> bool:
     for values, what in ((res.obs, "observation"), (res.rewards, "reward")):
         raise_if_nonfinite(values, what, step, env.agents)
     raise_if_nonfinite(res.x, "centralized input x", step, env.agents)
-    run.buffer.add(ep.x, ep.obs, action, res.rewards, res.x, res.obs, res.terminated, res.truncated)
+    run.buffer.add(
+        ep.x, ep.obs, action, res.rewards, res.x, res.obs, res.terminated, res.truncated, ep.latent
+    )
     run.step = step
     ep.actions.append(action)
+    ep.ret = ep.ret + np.asarray(res.rewards, dtype=np.float64)  # (N,)
     ep.obs, ep.x = np.asarray(res.obs), np.asarray(res.x)
     return bool(res.terminated or res.truncated)
 
 
 def update_block(run: Run) -> None:
-    """``updates_per_block`` gradient steps, each on a fresh minibatch and fresh noise."""
-    cfg, B = run.config.algo, run.config.algo.batch_size
+    """``updates_per_block`` gradient steps, each on a fresh minibatch and fresh noise.
+
+    The minibatch carries its transitions' episode latents where the
+    algorithm reads them (``with_latent``: MAVEN's ``MAVENBatch``, D-143).
+    """
+    cfg, B, alg = run.config.algo, run.config.algo.batch_size, run.alg
     for _ in range(run.config.train.updates_per_block):
-        batch = run.buffer.sample(run.rngs["replay"], B)
-        noise = sample_noise(run.rngs["update"], B, run.dims, cfg)
+        batch, latent = run.buffer.sample_with_latent(run.rngs["replay"], B)  # D-91
+        batch = alg.with_latent(batch, latent)
+        noise = alg.sample_noise(run.rngs["update"], B, run.dims, cfg)
         try:
-            run.state, info = update_step(run.state, batch, noise, cfg, run.dims)
+            run.state, info = alg.update_step(run.state, batch, noise, cfg, run.dims)
         except FloatingPointError as e:
             raise FloatingPointError(
                 f"at step {run.step}, update {run.state.n_updates}: {e}"
             ) from None
         run.loss_sums += np.array([info[k] for k in LOSS_KEYS], dtype=np.float64)
         run.loss_count += 1
+
+
+def polyak_targets(state: TrainState, cfg) -> TrainState:
+    """The target update of ``cfg``'s algorithm (``tau``-averaging of its targets)."""
+    return algorithm_for(cfg).polyak_targets(state, cfg)
+
+
+def end_episode(run: Run) -> None:
+    """A training episode ended: per-episode targets (D-96), then ``on_episode_end`` (D-144)."""
+    cfg, ep = run.config.algo, run.episode
+    if cfg.target_update == "per_episode" and run.state.n_updates > 0:
+        run.state = polyak_targets(run.state, cfg)  # D-96
+    run.state, _ = run.alg.on_episode_end(run.state, ep.x0, ep.latent, ep.ret, cfg, run.dims)
+    run.episodes += 1
+    run.episode = None
 
 
 def advance(run: Run, env) -> None:
@@ -235,46 +295,46 @@ def advance(run: Run, env) -> None:
     if run.step >= max(t.warmup_steps, 1) and run.step % t.update_every == 0:  # D-64
         update_block(run)
     if done:
-        if run.config.algo.target_update == "per_episode" and run.state.n_updates > 0:
-            run.state = polyak_targets(run.state, run.config.algo)  # D-96
-        run.episodes += 1
-        run.episode = None
+        end_episode(run)
 
 
 # ------------------------------------------------------------------- evaluation
 def evaluate_actor(
     config: RunConfig,
     dims: Dims,
-    actor,
+    params,
     env,
     phase: int,
     episodes: int | None = None,
     exec_z: str | None = None,
     eval_action: str | None = None,
 ) -> EvalResult:
-    """Decentralized execution of ``actor`` as the run's evaluation number ``phase`` (D-93).
+    """Decentralized execution of ``params["actor"]`` as evaluation number ``phase`` (D-93).
 
-    ``episodes``, ``exec_z`` and ``eval_action`` default to the run's
-    ``eval_episodes``, ``exec_z`` and ``eval_action``.
+    ``params`` is the state's ``params`` (MAVEN's learned episode latent
+    reads ``params["latent"]``, D-145).  ``episodes``, ``exec_z`` and
+    ``eval_action`` default to the run's ``eval_episodes``, ``exec_z`` and
+    ``eval_action``.
     """
     t = config.train
     seeds = execution_seeds(stream_seed(t.seed, "eval"), phase, dims.n_agents)
     return evaluate_policy(
         env,
-        actor,
+        params["actor"],
         config.algo,
         dims,
         seeds,
         t.eval_episodes if episodes is None else episodes,
         exec_z or t.exec_z,
         eval_action or t.eval_action,
+        params=params,
     )
 
 
 def record_evaluation(run: Run, env, out: Path) -> None:
     """Evaluate, append a row (mean losses since the last row) and rewrite evals.csv."""
     phase = len(run.evals)  # evaluation k is execution phase k (D-93)
-    res = evaluate_actor(run.config, run.dims, run.state.params["actor"], env, phase)
+    res = evaluate_actor(run.config, run.dims, run.state.params, env, phase)
     if run.loss_count:
         losses = run.loss_sums / run.loss_count  # (5,) means since the previous row
     else:
@@ -288,13 +348,14 @@ def record_evaluation(run: Run, env, out: Path) -> None:
 # ------------------------------------------------------------------ checkpoints
 def run_to_arrays(run: Run) -> dict[str, np.ndarray]:
     """The checkpoint of ``run``: every array, plus JSON metadata in ``meta``."""
-    arrays = {f"state/{k}": v for k, v in state_to_arrays(run.state).items()}
+    arrays = {f"state/{k}": v for k, v in run.alg.state_to_arrays(run.state).items()}
     arrays |= {f"buffer/{k}": v for k, v in run.buffer.to_arrays().items()}
     ep = run.episode
     if ep is not None:
         N, A = run.dims.n_agents, run.dims.act_dim
         acts = np.stack(ep.actions) if ep.actions else np.zeros((0, N, A))  # (T, N, A)
         arrays |= {"episode/actions": acts, "episode/obs": ep.obs, "episode/x": ep.x}
+        arrays |= {"episode/x0": ep.x0, "episode/return": ep.ret}  # D-147
     arrays["evals"] = np.array(run.evals, dtype=np.float64).reshape(-1, len(EVAL_HEADER))
     arrays["loss_sums"] = run.loss_sums.copy()
     meta = {
@@ -306,7 +367,7 @@ def run_to_arrays(run: Run) -> dict[str, np.ndarray]:
         "episodes": run.episodes,
         "loss_count": run.loss_count,
         "wall_time": run.wall_time,
-        "episode": None if ep is None else {"seed": ep.seed},
+        "episode": None if ep is None else {"seed": ep.seed, "latent": ep.latent},
         "rngs": {k: g.bit_generator.state for k, g in run.rngs.items()},
     }
     arrays["meta"] = json_array(meta)
@@ -327,22 +388,29 @@ def _generator(state: dict) -> np.random.Generator:
 
 
 def replay_episode(run: Run, env, arrays: dict, meta: dict) -> None:
-    """Rebuild the environment state of the episode in progress by replaying its actions (D-95)."""
+    """Rebuild the environment state of the episode in progress by replaying its actions (D-95).
+
+    Its latent, ``x_0`` and return so far are the saved ones (D-147); the
+    replay must reproduce ``x_0``, the last observations and ``x``.
+    """
     if meta["episode"] is None:
         run.episode = None
         return
     seed, actions = int(meta["episode"]["seed"]), arrays["episode/actions"]  # (T, N, A)
     obs, x = env.reset(seed=seed)
+    x0 = np.asarray(x, dtype=run.config.algo.dtype)  # (X,)
     for a in actions:  # D-95: the environment is deterministic given its reset seed
         res = env.step(a)
         obs, x = res.obs, res.x
-    if not (np.array_equal(obs, arrays["episode/obs"]) and np.array_equal(x, arrays["episode/x"])):
+    same = np.array_equal(x0, arrays["episode/x0"]) and np.array_equal(obs, arrays["episode/obs"])
+    if not (same and np.array_equal(x, arrays["episode/x"])):
         raise RuntimeError(
             f"resume: replaying the current episode (reset seed {seed}, {len(actions)} actions) "
             "did not reproduce the saved observations; the environment is not deterministic "
             "given its seed, so this run cannot be resumed exactly"
         )
-    run.episode = Episode(seed=seed, obs=np.asarray(obs), x=np.asarray(x), actions=list(actions))
+    latent, ret = int(meta["episode"]["latent"]), np.array(arrays["episode/return"])  # (N,)
+    run.episode = Episode(seed, np.asarray(obs), np.asarray(x), x0, latent, ret, list(actions))
 
 
 def _prefixed(arrays: dict, prefix: str) -> dict[str, np.ndarray]:
@@ -362,7 +430,9 @@ def run_from_arrays(arrays: dict, config: RunConfig, env) -> Run:
     run = Run(
         config=config,
         dims=dims,
-        state=state_from_arrays(_prefixed(arrays, "state"), dims, config.algo),
+        state=algorithm_for(config.algo).state_from_arrays(
+            _prefixed(arrays, "state"), dims, config.algo
+        ),
         buffer=ReplayBuffer.from_arrays(_prefixed(arrays, "buffer"), dims, config.algo.dtype),
         rngs={k: _generator(s) for k, s in meta["rngs"].items()},
         step=int(meta["step"]),
@@ -547,7 +617,9 @@ def load_policy(out_dir) -> SavedPolicy:
     arrays, config = read_checkpoint(out_dir)
     meta = from_json_array(arrays["meta"])
     dims = Dims(*(int(d) for d in meta["dims"]))
-    state = state_from_arrays(_prefixed(arrays, "state"), dims, config.algo)
+    state = algorithm_for(config.algo).state_from_arrays(
+        _prefixed(arrays, "state"), dims, config.algo
+    )
     return SavedPolicy(config, dims, state, int(meta["step"]), int(arrays["evals"].shape[0]))
 
 
@@ -576,9 +648,9 @@ def evaluate_saved(
                 raise ValueError(
                     f"evaluate: environment dims {env_dims(env)} != saved {saved.dims}"
                 )
-            actor = saved.state.params["actor"]
+            params = saved.state.params
             res = evaluate_actor(
-                saved.config, saved.dims, actor, env, phase, episodes, exec_z, eval_action
+                saved.config, saved.dims, params, env, phase, episodes, exec_z, eval_action
             )
         finally:
             env.close()
