@@ -35,15 +35,15 @@ def entropy(p: np.ndarray, n_axes: int = 1) -> np.ndarray:
 
     ``p (..., A)`` (or ``(..., Ai, Aj)`` with ``n_axes = 2``) -> ``(...)``.
     """
-    flat = p.reshape(p.shape[: p.ndim - n_axes] + (-1,))  # (..., prod)
+    flat = p.reshape((*p.shape[: p.ndim - n_axes], -1))  # (..., prod)
     return stats.entropy(flat, axis=-1)
 
 
 def mutual_information(p_xy: np.ndarray) -> np.ndarray:
-    """``I(X;Y) = KL(p(x, y) || p(x) p(y))`` of joint tables ``(..., Ai, Aj)``, via scipy -> ``(...)``."""
+    """``I(X;Y) = KL(p(x, y) || p(x) p(y))`` (scipy) of joints ``(..., Ai, Aj)`` -> ``(...)``."""
     outer = p_xy.sum(axis=-1)[..., :, None] * p_xy.sum(axis=-2)[..., None, :]  # (..., Ai, Aj)
     lead = p_xy.shape[:-2]
-    return stats.entropy(p_xy.reshape(lead + (-1,)), outer.reshape(lead + (-1,)), axis=-1)
+    return stats.entropy(p_xy.reshape((*lead, -1)), outer.reshape((*lead, -1)), axis=-1)
 
 
 def conditional_rows(p_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -69,7 +69,7 @@ def expected_kl(p_xy: np.ndarray, q_y_given_x: np.ndarray) -> np.ndarray:
 
 
 def expected_log(p: np.ndarray, q: np.ndarray, n_axes: int = 2) -> np.ndarray:
-    """``sum p log q`` over the last ``n_axes`` axes with ``0 log 0 = 0`` (``scipy.special.xlogy``)."""
+    """``sum p log q`` over the last ``n_axes`` axes, ``0 log 0 = 0`` (``scipy.special.xlogy``)."""
     return special.xlogy(p, q).sum(axis=tuple(range(-n_axes, 0)))
 
 

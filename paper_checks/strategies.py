@@ -47,6 +47,27 @@ class Instance:
         return np.random.default_rng([self.seed, 1])
 
 
+def build_instance(
+    seed: int,
+    n_states: int,
+    n_actions: tuple[int, ...],
+    n_latents: int,
+    gamma: float,
+    beta: float,
+    entropy: str = "marginal",
+    mi_coef: str = "paper",
+    concentration: float = 1.0,
+    reward_scale: float = 1.0,
+    shared_reward: bool = True,
+) -> Instance:
+    """The instance of these parameters (what :func:`instances` draws; also for ``@example``)."""
+    rng = np.random.default_rng(seed)
+    game = random_game(rng, n_states, n_actions, gamma, concentration, reward_scale, shared_reward)
+    policy = random_policy(rng, n_states, n_actions, n_latents, concentration, PROBABILITY_FLOOR)
+    q = random_q(rng, n_states, n_actions, concentration, PROBABILITY_FLOOR)
+    return Instance(game, policy, q, Objective(beta, entropy, mi_coef), seed)
+
+
 @st.composite
 def instances(
     draw,
@@ -63,19 +84,19 @@ def instances(
     n_s = draw(st.integers(1, max_states))
     n = draw(st.integers(*n_agents))
     n_actions = tuple(draw(st.lists(st.integers(1, max_actions), min_size=n, max_size=n)))
-    n_z = draw(st.integers(1, max_latents))
-    gamma = draw(st.floats(0.0, MAX_GAMMA))
-    beta = draw(st.floats(min_beta, MAX_BETA))
-    concentration = draw(st.floats(MIN_CONCENTRATION, MAX_CONCENTRATION))
-    scale = draw(st.floats(0.1, MAX_REWARD_SCALE))
-    shared = draw(st.booleans()) if shared_reward is None else shared_reward
-    objective = Objective(beta, draw(st.sampled_from(entropies)), draw(st.sampled_from(mi_coefs)))
-    seed = draw(st.integers(0, 2**32 - 1))
-    rng = np.random.default_rng(seed)
-    game = random_game(rng, n_s, n_actions, gamma, concentration, scale, shared)
-    policy = random_policy(rng, n_s, n_actions, n_z, concentration, PROBABILITY_FLOOR)
-    q = random_q(rng, n_s, n_actions, concentration, PROBABILITY_FLOOR)
-    return Instance(game, policy, q, objective, seed)
+    return build_instance(
+        seed=draw(st.integers(0, 2**32 - 1)),
+        n_states=n_s,
+        n_actions=n_actions,
+        n_latents=draw(st.integers(1, max_latents)),
+        gamma=draw(st.floats(0.0, MAX_GAMMA)),
+        beta=draw(st.floats(min_beta, MAX_BETA)),
+        entropy=draw(st.sampled_from(entropies)),
+        mi_coef=draw(st.sampled_from(mi_coefs)),
+        concentration=draw(st.floats(MIN_CONCENTRATION, MAX_CONCENTRATION)),
+        reward_scale=draw(st.floats(0.1, MAX_REWARD_SCALE)),
+        shared_reward=draw(st.booleans()) if shared_reward is None else shared_reward,
+    )
 
 
 def q_scale(q_values: np.ndarray) -> float:

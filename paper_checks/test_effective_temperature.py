@@ -7,11 +7,12 @@ product of marginals, ``q*(a^j | a^i) = pi^j(a^j)``, ``q*(a^i | a^j) = pi^i(a^i)
 joint ``(pi^i, q)`` step of eq:policy_improvement is ``softmax(Qbar_i / (beta/N))``:
 the net own-entropy temperature is ``beta/N = alpha`` (notes 1.1, 3.4, E1).
 With the stop-gradient of the practical actor (term (a) of eq:qxiiij held
-constant) it is ``softmax(Qbar_i / beta)``: MA-SAC(beta).  In single-state games
-VM3 iteration with |Z| = 1 therefore follows MA-SAC(beta/N) step by step.
+constant) it is ``softmax(Qbar_i / beta)``: MA-SAC(beta).  The consequence for
+whole trajectories (VM3 with |Z| = 1 follows MA-SAC(beta/N) in single-state
+games) is checked in ``test_coordination_game_dim_z_0_is_ma_sac.py``.
 
-Code under test: ``tabular.improvement.improve_agent`` (closed-form and
-alternating solvers), ``tabular.iteration.modified_policy_iteration``.
+Code under test: ``tabular.improvement.improve_agent`` (its closed-form
+solver for the joint step, the alternating solver under ``stop_grad_a``).
 Oracle: ``scipy.optimize.minimize`` (BFGS) on the softmax logits of ``pi^i``,
 maximising ``F_s`` written out in the test with its q terms at their Gibbs
 optimum (minus conditional entropies, computed numerically with SciPy) -- a
@@ -33,7 +34,6 @@ from tabular.evaluation import Objective, evaluate_state_values
 from tabular.games import MarkovGame
 from tabular.improvement import improve_agent
 from tabular.information import exact_q
-from tabular.iteration import modified_policy_iteration
 from tabular.policies import LatentPolicy
 
 # BFGS (gtol 1e-10) on softmax logits of a smooth unimodal function: probabilities to ~1e-7.
@@ -111,7 +111,7 @@ def _stop_grad_payoff(pi, q_bar, partners, old_pi, beta, c):
 @settings(max_examples=N_EXAMPLES)
 @given(agents, actions, betas, seeds)
 def test_joint_pi_q_step_without_latent_is_softmax_at_temperature_beta_over_n(n, n_a, beta, seed):
-    """|Z| = 1, paper coefficient beta/N: improve_agent == BFGS argmax == softmax(Qbar / (beta/N))."""
+    """|Z| = 1, coefficient beta/N: improve_agent == BFGS argmax == softmax(Qbar / (beta/N))."""
     game, policy, i = _instance(n, n_a, seed)
     objective = Objective(beta)
     _, q_values = evaluate_state_values(game, policy, exact_q(policy), objective)  # (N, 1, K)
@@ -166,18 +166,3 @@ def test_stop_grad_step_without_latent_is_ma_sac_at_temperature_beta(n, n_a, bet
     )
     np.testing.assert_allclose(new_policy.tables[i][0, 0], pi_oracle, atol=TOL_OPTIMUM)
     np.testing.assert_allclose(new_policy.tables[i][0, 0], special.softmax(q_bar / beta), atol=1e-8)
-
-
-@settings(max_examples=10)
-@given(agents, actions, betas, seeds)
-def test_vm3_iteration_without_latent_follows_ma_sac_at_beta_over_n(n, n_a, beta, seed):
-    """Single-state game, |Z| = 1: VM3(beta) and MA-SAC(beta/N) iterations give equal policies."""
-    game, policy, _ = _instance(n, n_a, seed)
-    vm3 = modified_policy_iteration(game, policy, exact_q(policy), Objective(beta), max_sweeps=5)
-    masac = modified_policy_iteration(
-        game, policy, exact_q(policy), Objective(beta / n, mi_coef="none"), max_sweeps=5
-    )
-    assert len(vm3.policies) == len(masac.policies)
-    for p_vm3, p_masac in zip(vm3.policies, masac.policies, strict=True):
-        for t_vm3, t_masac in zip(p_vm3.tables, p_masac.tables, strict=True):
-            np.testing.assert_allclose(t_vm3, t_masac, rtol=0.0, atol=TOL_EXACT)

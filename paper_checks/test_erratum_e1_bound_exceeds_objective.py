@@ -81,7 +81,7 @@ def _random_policy(n, n_z, n_a, n_s, conc, seed):
 def test_paper_bound_exceeds_mmi_objective_by_alpha_sum_of_entropies(
     n, n_z, n_a, n_s, alpha, conc, seed
 ):
-    """At the optimal q: [alpha N sum H_i + alpha sum E log q] - alpha sum I_ij == alpha sum H_i > 0."""
+    """Optimal q: [alpha N sum H_i + alpha sum E log q] - alpha sum I_ij = alpha sum H_i > 0."""
     policy = _random_policy(n, n_z, n_a, n_s, conc, seed)
     h, mi, log_q = _pair_terms(policy)
     paper = alpha * n * h.sum(axis=0) + alpha * log_q  # (S,)
@@ -121,7 +121,7 @@ def test_corrected_bound_is_a_lower_bound_for_every_q(n, n_z, n_a, n_s, alpha, c
 @settings(max_examples=N_EXAMPLES)
 @given(agents, latents, actions, states, alphas, concentrations, seeds)
 def test_paper_factor_is_the_sum_over_pairs_including_self_mi(n, n_z, n_a, n_s, alpha, conc, seed):
-    """Reading (C): the alpha N form == alpha [sum_{i != j} I_ij + sum_i I(a^i; a^i)], I(a;a) = H."""
+    """Reading (C): the alpha N form = alpha [sum_{i != j} I_ij + sum_i I(a^i; a^i)], I(a;a) = H."""
     policy = _random_policy(n, n_z, n_a, n_s, conc, seed)
     h, mi, log_q = _pair_terms(policy)
     self_mi = sum(

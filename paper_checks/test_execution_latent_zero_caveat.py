@@ -101,7 +101,8 @@ def test_independent_and_zero_latent_expected_rewards_vanish_by_symmetry():
 def test_execution_modes_reward_matches_quadrature(exec_z):
     """Decentralized execution streams of each exec_z mode: mean of a^1 a^2 within 4 SE of E[r]."""
     cfg, dims = VM3ACConfig(z_dim=1), Dims(n_agents=2, obs_dim=1, act_dim=1, x_dim=2)
-    agents = DecentralizedAgents(execution_seeds(np.random.SeedSequence(5), 0, 2), exec_z, dims, cfg)
+    seeds = execution_seeds(np.random.SeedSequence(5), 0, 2)
+    agents = DecentralizedAgents(seeds, exec_z, dims, cfg)
     steps = [agents.step_noise() for _ in range(N_STEPS)]  # the agents' generators are sequential
     z = np.stack([s[0] for s in steps])[:, :, 0, :]  # (T, N, Z)
     eps = np.stack([s[1] for s in steps])[:, :, 0, :]  # (T, N, A)

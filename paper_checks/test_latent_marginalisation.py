@@ -102,7 +102,10 @@ def test_conditional_entropy_underestimates_marginal_entropy_by_latent_mi(n_z, n
 @settings(max_examples=N_EXAMPLES)
 @given(latent_counts, action_counts, concentrations, seeds)
 def test_nce_with_generating_latent_stays_below_entropy_and_rises_with_l(n_z, n_a, conc, seed):
-    """E_L = E[-log (1/L) sum_l pi(a|z^l)], z^1 generating: E_L <= H(a), E_L up in L, E_L - E_1 <= log L."""
+    """E_L (z^1 generating) stays <= H(a), rises with L, and E_L - E_1 <= log L.
+
+    ``E_L = E[-log (1/L) sum_l pi(a|z^l)]``, enumerated over the counts of z^2..z^L.
+    """
     p_z, pi = _model(n_z, n_a, conc, seed)
     ls = np.array([1, 2, 3, 4, 6, 8])  # (6,)
     e = np.array([_nce_with_generating_z(p_z, pi, n) for n in ls])  # (6,)

@@ -46,7 +46,7 @@ def _targets(seed, b, d):
 @settings(max_examples=N_EXAMPLES)
 @given(dims, batches, sigmas, seeds)
 def test_neg_log_q_is_scaled_squared_error_plus_constant(d, b, sigma, seed):
-    """-log q == |a - mu|^2 / (2 sigma^2) + (d/2) log(2 pi sigma^2) == -sum_d log N(a_d; mu_d, s)."""
+    """-log q = |a - mu|^2 / (2 sigma^2) + (d/2) log(2 pi sigma^2) = -sum_d log N(a_d; mu_d, s)."""
     a, mu = _targets(seed, b, d)
     neg = -gaussian_log_q(a, mu, sigma)  # (B,)
     closed = ((a - mu) ** 2).sum(axis=-1) / (2.0 * sigma**2) + 0.5 * d * np.log(
@@ -60,7 +60,7 @@ def test_neg_log_q_is_scaled_squared_error_plus_constant(d, b, sigma, seed):
 @settings(max_examples=N_EXAMPLES)
 @given(dims, batches, seeds)
 def test_plain_mse_conventions_are_fixed_sigma_choices(d, b, seed):
-    """Sum-over-dims MSE is -log q at sigma^2 = 1/2, mean-over-dims MSE at sigma^2 = d/2 (+ const)."""
+    """Sum-over-dims MSE is -log q at sigma^2 = 1/2, mean-over-dims at sigma^2 = d/2 (+ const)."""
     a, mu = _targets(seed, b, d)
     sq = ((a - mu) ** 2).sum(axis=-1)  # (B,)
     neg_half = -gaussian_log_q(a, mu, np.sqrt(0.5))  # (B,)
@@ -72,7 +72,7 @@ def test_plain_mse_conventions_are_fixed_sigma_choices(d, b, seed):
 @settings(max_examples=20)
 @given(dims, dims, seeds)
 def test_argmin_over_q_mean_is_the_mse_argmin_for_every_sigma(d_in, d_out, seed):
-    """A linear mean mu = x W: argmin_W sum -log q (BFGS) == least squares, for sigma in {0.2, 1, 3}."""
+    """Linear mean mu = x W: argmin_W sum -log q (BFGS) = least squares, for sigma = 0.2, 1, 3."""
     rng = np.random.default_rng(seed)
     x = rng.normal(size=(32, d_in))  # (B, I)
     a = np.tanh(x @ rng.normal(size=(d_in, d_out)) + 0.3 * rng.normal(size=(32, d_out)))  # (B, A)
@@ -131,8 +131,9 @@ def test_sigma_moves_the_actor_optimum(a0, a_j, w, c):
     optima = []
     for sigma in (0.3, 1.0):
         res = optimize.minimize_scalar(
-            lambda a, s=sigma: 0.5 * (a - a0) ** 2
-            - c * gaussian_log_q(np.array([a_j]), np.array([w * a]), s),
+            lambda a, s=sigma: (
+                0.5 * (a - a0) ** 2 - c * gaussian_log_q(np.array([a_j]), np.array([w * a]), s)
+            ),
             bracket=(-1.0, 1.0),
             tol=1e-12,
         )

@@ -156,7 +156,7 @@ def test_no_latent_gives_zero_mi_and_nonpositive_bounds(d_i, d_j, sig_i, sig_j, 
 @settings(max_examples=N_EXAMPLES)
 @given(latent_dims, noise_scales, noise_scales, seeds)
 def test_scalar_gaussian_mi_is_minus_half_log_one_minus_rho_squared(k, sig_i, sig_j, seed):
-    """d_i = d_j = 1: rho^2 = (A_i.A_j)^2 / ((|A_i|^2+s_i^2)(|A_j|^2+s_j^2)), I = -log(1-rho^2)/2."""
+    """d = 1: rho^2 = (A_i.A_j)^2 / ((|A_i|^2 + s_i^2)(|A_j|^2 + s_j^2)), I = -log(1 - rho^2)/2."""
     _, _, load_i, load_j, cov = _model(1, 1, k, sig_i, sig_j, seed)
     rho2 = float((load_i @ load_j.T)[0, 0] ** 2 / (cov[0, 0] * cov[1, 1]))
     assert abs(-0.5 * np.log1p(-rho2) - orc.gaussian_mi(cov, 1)) <= TOL_CLOSED_FORM

@@ -14,9 +14,9 @@ The Markov-game counterexample is ``test_policy_iteration_markov_game_counterexa
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 
-from paper_checks.strategies import instances
+from paper_checks.strategies import build_instance, instances
 from tabular.iteration import modified_policy_iteration
 
 N_EXAMPLES = 30
@@ -27,6 +27,9 @@ MAX_SWEEPS = 5
 
 @settings(max_examples=N_EXAMPLES)
 @given(instances(max_states=1, shared_reward=True))
+# Found by Hypothesis: subnormal beta = 5e-324 with |Z| = 3 made x / T overflow on the
+# Blahut-Arimoto row's support (fixed in tabular.improvement.tempered_softmax).
+@example(build_instance(1, 1, (2, 3, 3), 3, 0.5, 5e-324, "marginal", "paper", 0.5, 5.0))
 def test_policy_iteration_global_objective_never_decreases_in_single_state_games(inst):
     history = modified_policy_iteration(
         inst.game, inst.policy, inst.q, inst.objective, max_sweeps=MAX_SWEEPS

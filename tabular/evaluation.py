@@ -19,7 +19,7 @@ from math import ceil, log
 
 import numpy as np
 
-from tabular.games import MarkovGame, check_markov_game, check_real_array
+from tabular.games import MarkovGame, check_int, check_markov_game, check_real_array
 from tabular.information import (
     VariationalQ,
     check_q,
@@ -354,8 +354,7 @@ def bellman_iterates(
     """
     check_evaluation_inputs(game, policy, q, objective)
     check_q_values(game, Q0, "Q0")
-    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 0:
-        raise ValueError(f"n_steps: expected an int >= 0, got {n_steps!r}")
+    check_int(n_steps, "n_steps", 0)
     joint, h = joint_policy(policy), regularizer(policy, q, objective)  # (S, K), (N, S)
     out = [Q0]
     for _ in range(n_steps):

@@ -81,6 +81,13 @@ def check_n_actions(n_actions) -> tuple[int, ...]:
     return tuple(int(n) for n in n_actions)
 
 
+def check_int(x, name: str, minimum: int) -> int:
+    """Check that ``x`` is an int (not a bool) with ``x >= minimum``; return it as ``int``."""
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or x < minimum:
+        raise ValueError(f"{name}: expected an int >= {minimum}, got {x!r}")
+    return int(x)
+
+
 def check_gamma(gamma) -> float:
     """Check the discount: a real number in [0, 1) (Lemma 1 needs gamma < 1, erratum E6)."""
     if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating, np.integer)):
@@ -209,8 +216,7 @@ def random_game(
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
     n_actions = check_n_actions(n_actions)
-    if isinstance(n_states, bool) or not isinstance(n_states, (int, np.integer)) or n_states < 1:
-        raise ValueError(f"n_states: expected a positive int, got {n_states!r}")
+    check_int(n_states, "n_states", 1)
     if not (np.isfinite(concentration) and concentration > 0.0):
         raise ValueError(f"concentration: expected a finite value > 0, got {concentration}")
     if not (np.isfinite(reward_scale) and reward_scale >= 0.0):

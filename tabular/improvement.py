@@ -30,7 +30,7 @@ from tabular.evaluation import (
     check_evaluation_inputs,
     safe_log,
 )
-from tabular.games import MarkovGame, check_real_array
+from tabular.games import MarkovGame, check_int, check_probability_table, check_real_array
 from tabular.information import VariationalQ, exact_conditional
 from tabular.policies import (
     LatentPolicy,
@@ -169,6 +169,16 @@ def q_step(policy: LatentPolicy, q: VariationalQ, i: int) -> VariationalQ:
     return q.replace(updates)
 
 
+def _check_pi_inputs(table: np.ndarray, G: np.ndarray, prior: np.ndarray) -> None:
+    check_probability_table(table, "table", ndim=3)
+    check_probability_table(prior, "prior", ndim=1)
+    if not isinstance(G, np.ndarray) or G.shape != table.shape or prior.shape[0] != table.shape[1]:
+        raise ValueError(
+            f"pi-step: expected G and table of one shape (S, Z, A) with Z = len(prior), got "
+            f"G {getattr(G, 'shape', None)}, table {table.shape}, prior {prior.shape}"
+        )
+
+
 def blahut_arimoto_sweep(
     table: np.ndarray, G: np.ndarray, prior: np.ndarray, temperature: float
 ) -> np.ndarray:
@@ -179,6 +189,7 @@ def blahut_arimoto_sweep(
     ``sum_z p(z) sum_a pi(a|z)[G + T(-log pi + log rho - log p(z))]``, a lower
     bound of ``F_s`` that is tight at the posterior ``rho``.
     """
+    _check_pi_inputs(table, G, prior)
     joint = prior[None, :, None] * table  # (S, Z, A)
     m = joint.sum(axis=1, keepdims=True)  # (S, 1, A)
     rho = np.broadcast_to(prior[None, :, None], joint.shape).copy()  # (S, Z, A)
@@ -195,6 +206,7 @@ def pi_step(
     ``softmax(G / w_H)`` per ``z`` (exact); marginal entropy: ``n_ba_sweeps``
     Blahut-Arimoto sweeps from ``table`` (monotone).  Shapes ``(S, Z, A_i)``.
     """
+    _check_pi_inputs(table, G, prior)
     w = objective.entropy_weight
     if w == 0.0:
         return greedy(G)
@@ -257,9 +269,8 @@ def improve_agent(
     i = _check_improvement_inputs(game, policy, q, objective, i, Q_i)
     if solver not in SOLVERS:
         raise ValueError(f"solver: expected one of {SOLVERS}, got {solver!r}")
-    for name, v in (("n_rounds", n_rounds), ("n_ba_sweeps", n_ba_sweeps)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-            raise ValueError(f"{name}: expected an int >= 1, got {v!r}")
+    check_int(n_rounds, "n_rounds", 1)
+    check_int(n_ba_sweeps, "n_ba_sweeps", 1)
     if solver == "auto":
         solver = "closed_form" if policy.n_latents == 1 and not stop_grad_a else "alternating"
     if solver == "closed_form":

@@ -21,7 +21,7 @@ from tabular.evaluation import (
     evaluate_global_objective,
     evaluate_state_values,
 )
-from tabular.games import MarkovGame
+from tabular.games import MarkovGame, check_int
 from tabular.improvement import DEFAULT_BA_SWEEPS, DEFAULT_ROUNDS, improve_agent
 from tabular.information import VariationalQ
 from tabular.policies import LatentPolicy, policy_distance
@@ -66,6 +66,16 @@ class IterationHistory:
         return 0 if self.sweeps.size == 0 else int(self.sweeps[-1]) + 1
 
 
+def _record(game, policy, q, objective, out: dict):
+    """Evaluate ``(pi, q)`` exactly, append V, J_hat, pi, q to ``out``; return ``Q (N, S, K)``."""
+    v, big_q = evaluate_state_values(game, policy, q, objective)  # (N, S), (N, S, K)
+    out["values"].append(v)
+    out["objective"].append(evaluate_global_objective(game, policy, q, objective))  # (S,)
+    out["policies"].append(policy)
+    out["qs"].append(q)
+    return big_q
+
+
 def modified_policy_iteration(
     game: MarkovGame,
     policy: LatentPolicy,
@@ -88,45 +98,29 @@ def modified_policy_iteration(
     check_evaluation_inputs(game, policy, q, objective)
     if not (np.isfinite(tol) and tol >= 0.0):
         raise ValueError(f"tol: expected a finite value >= 0, got {tol}")
-    if (
-        isinstance(max_sweeps, bool)
-        or not isinstance(max_sweeps, (int, np.integer))
-        or max_sweeps < 1
-    ):
-        raise ValueError(f"max_sweeps: expected an int >= 1, got {max_sweeps!r}")
-    v, big_q = evaluate_state_values(game, policy, q, objective)  # (N, S), (N, S, K)
-    values, objective_values = [v], [evaluate_global_objective(game, policy, q, objective)]
-    policies, qs, agents, sweeps = [policy], [q], [], []
-    converged = False
+    check_int(max_sweeps, "max_sweeps", 1)
+    options = {"stop_grad_a": stop_grad_a, "n_rounds": n_rounds, "n_ba_sweeps": n_ba_sweeps}
+    out = {"values": [], "objective": [], "policies": [], "qs": [], "agents": [], "sweeps": []}
+    big_q, converged = _record(game, policy, q, objective, out), False
     for sweep in range(max_sweeps):
         moved = 0.0
         for i in range(game.n_agents):
-            new_policy, q = improve_agent(
-                game,
-                policy,
-                q,
-                i,
-                big_q[i],
-                objective,
-                stop_grad_a=stop_grad_a,
-                n_rounds=n_rounds,
-                n_ba_sweeps=n_ba_sweeps,
-                solver=solver,
+            new, q = improve_agent(
+                game, policy, q, i, big_q[i], objective, solver=solver, **options
             )
-            moved, policy = max(moved, policy_distance(policy, new_policy)), new_policy
-            v, big_q = evaluate_state_values(game, policy, q, objective)
-            values.append(v)
-            objective_values.append(evaluate_global_objective(game, policy, q, objective))
-            policies.append(policy), qs.append(q), agents.append(i), sweeps.append(sweep)
+            moved, policy = max(moved, policy_distance(policy, new)), new
+            big_q = _record(game, policy, q, objective, out)
+            out["agents"].append(i)
+            out["sweeps"].append(sweep)
         if moved <= tol:
             converged = True
             break
     return IterationHistory(
-        np.array(agents, dtype=int),
-        np.array(sweeps, dtype=int),
-        np.stack(values),
-        np.stack(objective_values),
-        tuple(policies),
-        tuple(qs),
+        np.array(out["agents"], dtype=int),
+        np.array(out["sweeps"], dtype=int),
+        np.stack(out["values"]),  # (T + 1, N, S)
+        np.stack(out["objective"]),  # (T + 1, S)
+        tuple(out["policies"]),
+        tuple(out["qs"]),
         converged,
     )

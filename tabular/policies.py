@@ -19,6 +19,7 @@ import numpy as np
 
 from tabular.games import (
     MarkovGame,
+    check_int,
     check_markov_game,
     check_n_actions,
     check_probability_table,
@@ -107,8 +108,7 @@ def check_agent(i, n_agents: int, name: str = "i") -> int:
 def uniform_policy(n_states: int, n_actions, n_latents: int = 1) -> LatentPolicy:
     """Uniform tables ``pi^k(a | s, z) = 1 / A_k`` with a uniform prior ``p(z) = 1 / Z``."""
     n_actions = check_n_actions(n_actions)
-    if isinstance(n_latents, bool) or not isinstance(n_latents, (int, np.integer)) or n_latents < 1:
-        raise ValueError(f"n_latents: expected a positive int, got {n_latents!r}")
+    check_int(n_latents, "n_latents", 1)
     tables = tuple(np.full((n_states, n_latents, n), 1.0 / n) for n in n_actions)  # (S, Z, A_k)
     return LatentPolicy(tables, np.full(n_latents, 1.0 / n_latents))
 

@@ -123,6 +123,47 @@ def test_a_nan_reward_exits_1_naming_quantity_step_and_agent(tmp_path, capsys):
     assert checkpoint_step(tmp_path / "r") == 6
 
 
+@pytest.mark.parametrize(
+    ("algo", "pair", "match"),
+    [
+        (
+            "maddpg",
+            "z_dim=3",
+            r"override 'z_dim': unknown field for MADDPGConfig \(algo 'maddpg'\)",
+        ),
+        ("maddpg", "beta=0.1", r"override 'beta': unknown field for MADDPGConfig"),
+        ("maven", "z_dim=3", r"override 'z_dim': unknown field for MAVENConfig"),
+        ("maven", "n_latents=1", r"MAVENConfig.n_latents: expected an int >= 2, got 1"),
+        ("maven", "latent_policy=bandit", r"MAVENConfig.latent_policy: expected one of"),
+        ("vm3ac", "explore_sigma=0.2", r"override 'explore_sigma': unknown field for VM3ACConfig"),
+    ],
+)
+def test_a_field_the_algorithm_does_not_have_exits_2(tmp_path, capsys, algo, pair, match):
+    out = tmp_path / "r"
+    assert cli.main(train_args(out, algo=algo, extra=["--set", pair])) == cli.EXIT_CONFIG
+    assert re.search(match, capsys.readouterr().err)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("algo", ["maddpg", "maven"])
+def test_baselines_train_resume_and_evaluate_via_the_cli(tmp_path, capsys, algo):
+    assert cli.main(train_args(tmp_path / "a", steps=20, algo=algo)) == 0
+    assert cli.main(["train", "--resume", str(tmp_path / "a"), "--steps", "40", "--quiet"]) == 0
+    assert cli.main(train_args(tmp_path / "b", steps=40, algo=algo)) == 0
+    a, b = read_npz(tmp_path / "a" / T.CHECKPOINT), read_npz(tmp_path / "b" / T.CHECKPOINT)
+    assert set(a) == set(b)
+    for k in a:
+        if k.startswith(("state/", "buffer/")):
+            assert np.array_equal(a[k], b[k]), k
+    assert read_json(tmp_path / "a" / "config.json")["algo"]["algo"] == algo
+    capsys.readouterr()
+    assert cli.main(["evaluate", str(tmp_path / "a"), "--exec-z", "zero", "independent"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    _, rows = read_csv(tmp_path / "a" / "evals.csv")
+    assert [r["exec_z"] for r in lines] == ["zero", "independent"]
+    assert lines[0]["step"] == 40 and lines[0]["return_mean"] == rows[-1, 2]
+
+
 # ----------------------------------------------------------------- evaluate
 def test_evaluate_prints_one_json_line_per_mode(tmp_path, capsys):
     out = tmp_path / "r"

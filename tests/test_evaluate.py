@@ -5,6 +5,7 @@ import pytest
 
 from tests.coordination_game import ProductGame
 from vm3ac_ref import evaluate as E
+from vm3ac_ref import maddpg, maven
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.networks import Dims
@@ -15,6 +16,8 @@ CFG = VM3ACConfig(hidden=(8,), z_dim=3)
 DIMS = Dims(n_agents=2, obs_dim=1, act_dim=1, x_dim=2)
 STREAM = np.random.SeedSequence(11, spawn_key=(5,))
 STEPS = 6
+MAVEN = maven.MAVENConfig(hidden=(8,), n_latents=3)
+MADDPG = maddpg.MADDPGConfig(hidden=(8,))
 
 
 def actor(seed=0, cfg=CFG, dims=DIMS):
@@ -142,3 +145,57 @@ def test_bad_arguments_raise_value_errors():
         E.evaluate_policy(env, actor(), CFG, DIMS, seeds, 0)
     with pytest.raises(ValueError, match="expected 3 agents"):
         E.DecentralizedAgents(seeds, "zero", Dims(3, 1, 1, 3), CFG)
+
+
+# ------------------------------------------------------- the other algorithms
+def uniform_category(u: float, k: int) -> int:
+    """The category of a uniform u under the uniform distribution on {0..k-1}: floor(k u)."""
+    return int(np.floor(k * u))
+
+
+@pytest.mark.parametrize("mode", E.EXEC_Z_MODES)
+def test_maven_agents_hold_one_categorical_latent_per_episode(mode):
+    """D-145: k^i drawn at each episode start from agent i's latent generator, held every step."""
+    seeds = E.execution_seeds(STREAM, 2, 2)
+    agents = E.DecentralizedAgents(seeds, mode, DIMS, MAVEN)
+    params = maven.init_state(np.random.default_rng(0), DIMS, MAVEN).params
+    shared = mode in ("zero", "shared_seed")  # zero has no categorical meaning: shared (D-145)
+    gens = [np.random.default_rng(seeds.shared_latent if shared else s) for s in seeds.agent_latent]
+    for _ in range(4):  # episodes
+        agents.start_episode(params, np.zeros(DIMS.x_dim))
+        k = [uniform_category(g.random(), 3) for g in gens]  # (N,) one uniform per agent
+        for _ in range(3):  # steps: the same one-hot, nothing drawn
+            z, _ = agents.step_noise()
+            assert z.shape == (2, 1, 3) and np.array_equal(z[:, 0], np.eye(3)[k])
+    assert agents.exec_z == ("shared_seed" if shared else "independent")
+
+
+def test_maven_execution_uses_the_learned_latent_distribution():
+    """A zpol whose logits favour z = 1 by e^50: every episode runs onehot(1), mean actions."""
+    cfg = maven.MAVENConfig(hidden=(8,), latent_policy="learned")
+    state = maven.init_state(np.random.default_rng(1), DIMS, cfg)
+    zpol = state.params["latent"].copy()
+    zpol["zpol/W1"][...] = 0.0
+    zpol["zpol/b1"][...] = [0.0, 50.0]
+    params = state.params | {"latent": zpol}
+    seeds = E.execution_seeds(STREAM, 0, 2)
+    env = ArrayEnv(ProductGame())
+    res = E.evaluate_policy(
+        env, params["actor"], cfg, DIMS, seeds, 5, "shared_seed", "mean", params
+    )
+    inp = np.concatenate([np.ones((2, 1, 1)), np.tile([0.0, 1.0], (2, 1, 1))], axis=-1)  # [o, z]
+    out, _ = mlp_forward(params["actor"].group("policy"), inp)  # (N, 1, 2A)
+    expected = np.tanh(out[0, 0, 0]) * np.tanh(out[1, 0, 0])
+    np.testing.assert_allclose(res.returns, np.full(5, expected), rtol=1e-14)
+
+
+@pytest.mark.parametrize("eval_action", E.EVAL_ACTIONS)
+def test_maddpg_is_executed_as_its_deterministic_policy(eval_action):
+    """D-146: mu(o) = tanh(MLP(o)), no exploration noise, whatever eval_action says."""
+    params = maddpg.init_state(np.random.default_rng(2), DIMS, MADDPG).params["actor"]
+    seeds = E.execution_seeds(STREAM, 0, 2)
+    env = ArrayEnv(ProductGame())
+    res = E.evaluate_policy(env, params, MADDPG, DIMS, seeds, 4, "independent", eval_action)
+    out, _ = mlp_forward(params.group("policy"), np.ones((2, 1, 1)))  # (N, 1, A)
+    expected = np.tanh(out[0, 0, 0]) * np.tanh(out[1, 0, 0])
+    np.testing.assert_allclose(res.returns, np.full(4, expected), rtol=1e-14)

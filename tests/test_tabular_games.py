@@ -148,8 +148,8 @@ def test_random_game_low_concentration_gives_peaky_transitions():
     ("kwargs", "message"),
     [
         ({"rng": 0}, "rng: expected a numpy.random.Generator"),
-        ({"n_states": 0}, "n_states: expected a positive int"),
-        ({"n_states": 2.0}, "n_states: expected a positive int"),
+        ({"n_states": 0}, "n_states: expected an int >= 1"),
+        ({"n_states": 2.0}, "n_states: expected an int >= 1"),
         ({"concentration": 0.0}, "concentration: expected a finite value > 0"),
         ({"reward_scale": -1.0}, "reward_scale: expected a finite value >= 0"),
         ({"gamma": 1.0}, "gamma"),

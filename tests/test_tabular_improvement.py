@@ -217,6 +217,10 @@ def test_pi_step_dispatches_on_the_entropy_weight_and_mode():
     assert np.array_equal(tm.pi_step(table, g, prior, Objective(2.0, "none"), 5), tm.greedy(g))
     cond = tm.pi_step(table, g, prior, Objective(0.6, "conditional"), 5)
     assert np.allclose(cond, softmax(g / 0.6, axis=-1), atol=EXACT)
+    with pytest.raises(ValueError, match="pi-step: expected G and table of one shape"):
+        tm.pi_step(table, g[:, :2], prior, Objective(0.6), 7)
+    with pytest.raises(ValueError, match="pi-step"):
+        tm.blahut_arimoto_sweep(table, g, prior[:2] / prior[:2].sum(), 0.6)
     marg = tm.pi_step(table, g, prior, Objective(0.6), 7)
     loop = table
     for _ in range(7):

@@ -95,7 +95,7 @@ def test_check_agent_refuses_bad_indices(bad):
 def test_uniform_policy_is_uniform_and_checks_its_latent_count():
     policy = tp.uniform_policy(2, (2, 3), 4)
     assert np.all(policy.tables[1] == 1.0 / 3.0) and np.all(policy.prior == 0.25)
-    with pytest.raises(ValueError, match="n_latents: expected a positive int"):
+    with pytest.raises(ValueError, match="n_latents: expected an int >= 1"):
         tp.uniform_policy(2, (2, 3), 0)
 
 

@@ -7,12 +7,13 @@ import pytest
 from threadpoolctl import threadpool_info
 
 import vm3ac_ref
-from vm3ac_ref import algorithms
 from tests.coordination_game import ProductGame
+from vm3ac_ref import algorithms, maven
 from vm3ac_ref import train as T
 from vm3ac_ref.config import ALGOS, PAPER_PRESETS, resolve_config
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.io import from_json_array, read_csv, read_json, read_npz
+from vm3ac_ref.nn import mlp_forward
 
 PRODUCT = "tests.coordination_game:parallel_env"
 # Tiny networks and short schedules: a step of every test run costs ~1 ms.
@@ -312,17 +313,98 @@ def test_progress_prints_at_most_once_per_interval(capsys):
     assert capsys.readouterr().err.count("step 1/10") == 3
 
 
-# --------------------------------------------------------------- learning is real
-def test_trained_vm3ac_beats_the_random_policy_on_the_product_game(tmp_path):
-    """r = a1 a2 (one shot): random and untrained policies earn ~0; coordination earns ~1."""
-    episodes = 400
-    cfg = resolve_config(
-        PRODUCT,
-        "vm3ac",
-        {"hidden": "32,32", "batch_size": 64, "warmup_steps": 200, "total_steps": 1000}
-        | {"eval_every": 1000, "eval_episodes": episodes, "z_dim": 2, "beta": 0.02},
+# ------------------------------------------------------------- MADDPG and MAVEN
+BASELINES = {"maddpg": {}, "maven": {"latent_policy": "learned"}}
+
+
+@pytest.mark.parametrize("algo", sorted(BASELINES))
+def test_baseline_runs_are_deterministic_and_resume_bitwise(tmp_path, algo):
+    """2K steps = K steps + a resume for K more, bitwise (K = 18 is mid-episode, T = 4)."""
+    over = {"warmup_steps": 6, "eval_every": 10, "eval_episodes": 2, "checkpoint_every": 0}
+    over |= BASELINES[algo]
+    factory = product_factory(horizon=4)
+    for name, steps, seed in (("full", 36, 0), ("again", 36, 0), ("other", 36, 1), ("half", 18, 0)):
+        cfg = tiny(PRODUCT, algo, total_steps=steps, seed=seed, **over)
+        T.train(cfg, tmp_path / name, factory)
+    meta = from_json_array(read_npz(tmp_path / "half" / T.CHECKPOINT)["meta"])
+    assert meta["step"] == 18 and meta["episode"] is not None  # mid-episode checkpoint
+    T.resume(tmp_path / "half", total_steps=36, env_factory=factory)
+    assert_same_checkpoint(tmp_path / "full", tmp_path / "again")
+    assert_same_checkpoint(tmp_path / "full", tmp_path / "half")
+    with pytest.raises(AssertionError):
+        assert_same_checkpoint(tmp_path / "full", tmp_path / "other")
+    _, rows = read_csv(tmp_path / "full" / T.EVALS)
+    assert np.all(np.isfinite(rows[:, 4:]))  # every loss key is logged once updates run
+
+
+def test_maven_latent_is_drawn_once_per_episode_and_fed_at_every_step(tmp_path):
+    """k_e = floor(K u_e), u_e the e-th uniform of the latent stream; a_t = pi(o, onehot(k_e))."""
+    over = {"warmup_steps": 0, "update_every": 100, "eval_every": 100}
+    cfg = tiny(PRODUCT, "maven", total_steps=12, **over)  # no gradient step: the initial actor
+    run = T.train(cfg, tmp_path / "r", product_factory(horizon=3))
+    latent_rng = np.random.default_rng(T.stream_seed(0, "latent"))
+    k = np.floor(2 * latent_rng.random(4)).astype(int)  # (E,) uniform over K = 2 categories
+    assert np.array_equal(run.buffer.arrays["latent"][:12], np.repeat(k, 3))
+    explore = np.random.default_rng(T.stream_seed(0, "explore"))
+    init = T.new_run(cfg, run.dims).state.params["actor"]
+    for t in range(12):
+        z = np.eye(2)[[k[t // 3]]]  # (1, K)
+        eps = explore.standard_normal((2, 1, 1))
+        a = maven.policy_act(init, np.ones((2, 1, 1)), z, eps, cfg.algo, run.dims)  # (N, 1, A)
+        assert np.array_equal(run.buffer.arrays["actions"][:, t], a[:, 0])
+
+
+def test_maven_minibatches_carry_their_episode_latents_and_the_latent_policy_learns(
+    tmp_path, monkeypatch
+):
+    """Update u reads batch.latent = the stored k at its indices; one REINFORCE step per episode."""
+    real, seen = algorithms.ALGORITHMS["maven"], []
+
+    def recording(state, batch, *rest):
+        seen.append(batch)
+        return real.update_step(state, batch, *rest)
+
+    monkeypatch.setitem(
+        algorithms.ALGORITHMS, "maven", dataclasses.replace(real, update_step=recording)
     )
+    over = {"warmup_steps": 5, "eval_every": 100, "latent_policy": "learned", "batch_size": 8}
+    run = T.train(tiny(PRODUCT, "maven", total_steps=20, **over), tmp_path / "r")
+    replay = np.random.default_rng(T.stream_seed(0, "replay"))
+    stored = run.buffer.arrays["latent"][:20]  # (T,) one-shot episodes: one k per step
+    assert len(seen) == 16 and len(set(stored.tolist())) == 2
+    for u, batch in enumerate(seen):  # update u runs after env step 5 + u, on 5 + u transitions
+        assert isinstance(batch, maven.MAVENBatch)
+        assert np.array_equal(batch.latent, stored[replay.integers(0, 5 + u, size=8)])
+    assert run.episodes == 20 and run.state.adam["latent"].t == 20  # D-127: warm-up included
+    init = T.new_run(run.config, run.dims).state.params["latent"].flat
+    assert not np.array_equal(run.state.params["latent"].flat, init)
+
+
+def test_maddpg_collects_with_clipped_gaussian_exploration_and_draws_no_update_noise(tmp_path):
+    """a_t = clip(tanh(MLP(o)) + sigma eps_t, -1, 1) (D-111); no update noise is drawn (D-117)."""
+    over = {"warmup_steps": 0, "update_every": 100, "eval_every": 100, "explore_sigma": 0.5}
+    cfg = tiny(PRODUCT, "maddpg", total_steps=10, **over)
     run = T.train(cfg, tmp_path / "r")
+    out, _ = mlp_forward(run.state.params["actor"].group("policy"), np.ones((2, 1, 1)))
+    explore = np.random.default_rng(T.stream_seed(0, "explore"))
+    eps = np.stack([explore.standard_normal((2, 1)) for _ in range(10)], axis=1)  # (N, T, A)
+    expected = np.clip(np.tanh(out) + 0.5 * eps, -1.0, 1.0)  # (N, T, A)
+    assert np.array_equal(run.buffer.arrays["actions"][:, :10], expected)
+    assert np.any(np.abs(expected) == 1.0)  # the clip is exercised at sigma = 0.5
+    updated = T.train(tiny(PRODUCT, "maddpg", total_steps=10, warmup_steps=2), tmp_path / "u")
+    fresh = np.random.default_rng(T.stream_seed(0, "update"))
+    assert updated.state.n_updates > 0
+    assert updated.rngs["update"].bit_generator.state == fresh.bit_generator.state
+
+
+def test_algorithms_without_an_episode_latent_store_none(tmp_path):
+    run = T.train(tiny(PRODUCT, "vm3ac", total_steps=6, z_dim=2, eval_every=100), tmp_path / "r")
+    assert np.all(run.buffer.arrays["latent"][:6] == algorithms.NO_LATENT)
+
+
+# --------------------------------------------------------------- learning is real
+def assert_beats_random_and_untrained(cfg, run, episodes):
+    """Trained return > the random and the untrained policy's by MARGIN_SE, and > 0.5."""
     env = ArrayEnv(ProductGame())
     trained = T.evaluate_actor(cfg, run.dims, run.state.params, env, 0).returns
     untrained_state = T.new_run(cfg, run.dims).state
@@ -336,6 +418,30 @@ def test_trained_vm3ac_beats_the_random_policy_on_the_product_game(tmp_path):
         se = np.sqrt(trained.var(ddof=1) / episodes + baseline.var(ddof=1) / episodes)
         assert trained.mean() - baseline.mean() > MARGIN_SE * se
     assert trained.mean() > 0.5  # far above the random policy's E[r] = 0
+
+
+def test_trained_vm3ac_beats_the_random_policy_on_the_product_game(tmp_path):
+    """r = a1 a2 (one shot): random and untrained policies earn ~0; coordination earns ~1."""
+    episodes = 400
+    cfg = resolve_config(
+        PRODUCT,
+        "vm3ac",
+        {"hidden": "32,32", "batch_size": 64, "warmup_steps": 200, "total_steps": 1000}
+        | {"eval_every": 1000, "eval_episodes": episodes, "z_dim": 2, "beta": 0.02},
+    )
+    assert_beats_random_and_untrained(cfg, T.train(cfg, tmp_path / "r"), episodes)
+
+
+@pytest.mark.parametrize(
+    ("algo", "extra"), [("maddpg", {}), ("maven", {"beta": 0.02, "latent_policy": "learned"})]
+)
+def test_trained_baselines_beat_the_random_policy_through_the_loop(tmp_path, algo, extra):
+    """The product game through train.py: MADDPG evaluated as mu(o), MAVEN with its latent."""
+    episodes = 400
+    over = {"hidden": "32,32", "batch_size": 64, "lr": 1e-3, "warmup_steps": 200}
+    over |= {"total_steps": 900, "eval_every": 1000, "eval_episodes": episodes}
+    cfg = resolve_config(PRODUCT, algo, over | extra)
+    assert_beats_random_and_untrained(cfg, T.train(cfg, tmp_path / "r"), episodes)
 
 
 # ---------------------------------------------------------------- smoke

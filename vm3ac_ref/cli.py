@@ -10,10 +10,14 @@
     vm3ac plot runs/* --out curves.png [--title T]
     vm3ac golden export | compare ...   (vm3ac_ref.golden)
 
-``--set`` takes any field of VM3ACConfig or TrainConfig (``algo.``/``train.``
-prefixes optional), repeatable and with several pairs per flag:
-``--set hidden=16,16 batch_size=32 --set warmup_steps=50``.  Configuration
-errors exit with status 2 before any work; a training run stopped by a
+``--algo`` is one of ``config.ALGOS``: VM3-AC and its reductions
+(``vm3ac``, ``ma-sac``, ``ma-ac``, ``i-sac``, ``vm3ac-z0``), ``maddpg`` and
+``maven``.  ``--set`` takes any field of that algorithm's configuration
+class (VM3ACConfig, MADDPGConfig or MAVENConfig) or of TrainConfig
+(``algo.``/``train.`` prefixes optional), repeatable and with several pairs
+per flag: ``--set hidden=16,16 batch_size=32 --set warmup_steps=50``; a
+field the algorithm does not have (``z_dim`` for MADDPG) is an error
+(D-141).  Configuration errors exit with status 2 before any work; a training run stopped by a
 non-finite value exits with status 1.  ``evaluate`` prints one JSON object
 per execution mode on stdout.
 """
@@ -53,7 +57,14 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--steps", type=int, help="total environment steps (total_steps)")
     t.add_argument("--seed", type=int, help="root seed")
     t.add_argument("--out", help="run directory to create")
-    t.add_argument("--set", nargs="+", action="extend", metavar="FIELD=VALUE", default=[])
+    t.add_argument(
+        "--set",
+        nargs="+",
+        action="extend",
+        metavar="FIELD=VALUE",
+        default=[],
+        help="a field of the algorithm's configuration or of TrainConfig",
+    )
     t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
     t.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     e = sub.add_parser("evaluate", help="evaluate a run's checkpoint (decentralized execution)")

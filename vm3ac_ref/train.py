@@ -32,11 +32,11 @@ draws never shifts another's numbers (D-94).  A checkpoint holds every
 generator's state, the networks and Adam moments, the replay buffer, the
 counters and the current episode's reset seed, first input x_0, latent,
 return so far and actions: resuming replays that episode's actions from its
-reset (the environments are deterministic
-given the seed; the replay checks it) and then continues bitwise as if never
-stopped (D-95).  A non-finite observation, reward or loss stops training
-with a ``FloatingPointError`` naming the quantity, the step and the agent;
-the last checkpoint written before it is left as it was.
+reset (the environments are deterministic given the seed; the replay checks
+it) and then continues bitwise as if never stopped (D-95, D-147).  A
+non-finite observation, reward or loss stops training with a
+``FloatingPointError`` naming the quantity, the step and the agent; the last
+checkpoint written before it is left as it was.
 """
 
 from __future__ import annotations

@@ -1,0 +1,84 @@
+"""``paper_checks/CLAIMS.md`` cannot drift from the checks it indexes.
+
+Every test id the index names must exist (a top-level ``test_*`` function of
+the named file, found by parsing it with ``ast``, so nothing is imported or
+collected), every test function of ``paper_checks/`` must be named by some
+row, and every row must carry a known status and, unless it is "not checked",
+the evidence for it.
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CLAIMS = ROOT / "paper_checks" / "CLAIMS.md"
+TEST_ID = re.compile(r"`((?:paper_checks|tests)/[\w/]+\.py)::(\w+)`")
+ROW = re.compile(r"^\| (C\d{2}) \|")
+CELL_SPLIT = re.compile(r"(?<!\\)\|")  # a Markdown cell boundary: an unescaped pipe
+STATUSES = ("exact", "numerical", "approximate", "fails as written", "not checked")
+N_COLUMNS = 6  # number, location, claim, test ids, tolerance, status
+
+
+def _test_functions(path: Path) -> set[str]:
+    """Names of the top-level ``test_*`` functions of a Python file."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return {
+        node.name
+        for node in tree.body
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name.startswith("test")
+    }
+
+
+def _rows() -> list[list[str]]:
+    """The claim rows of the table, each as its stripped cells."""
+    rows = []
+    for line in CLAIMS.read_text(encoding="utf-8").splitlines():
+        if ROW.match(line):
+            rows.append([c.strip() for c in CELL_SPLIT.split(line.strip())[1:-1]])
+    return rows
+
+
+def _listed_ids() -> set[tuple[str, str]]:
+    return set(TEST_ID.findall(CLAIMS.read_text(encoding="utf-8")))
+
+
+def test_every_listed_test_id_exists():
+    missing = [
+        f"{path}::{name}"
+        for path, name in sorted(_listed_ids())
+        if not (ROOT / path).is_file() or name not in _test_functions(ROOT / path)
+    ]
+    assert not missing, f"CLAIMS.md names test ids that do not exist: {missing}"
+
+
+def test_every_paper_check_is_listed():
+    listed = _listed_ids()
+    unlisted = [
+        f"{path.relative_to(ROOT).as_posix()}::{name}"
+        for path in sorted((ROOT / "paper_checks").glob("test_*.py"))
+        for name in sorted(_test_functions(path))
+        if (path.relative_to(ROOT).as_posix(), name) not in listed
+    ]
+    assert not unlisted, f"paper_checks tests missing from CLAIMS.md: {unlisted}"
+
+
+def test_every_claim_row_has_a_known_status_and_its_evidence():
+    rows = _rows()
+    assert len(rows) >= 40, f"expected the full claim table, parsed {len(rows)} rows"
+    for cells in rows:
+        assert len(cells) == N_COLUMNS, f"row {cells[0]}: expected {N_COLUMNS} cells, got {cells}"
+        number, _, claim, ids, _, status = cells
+        assert claim, f"row {number}: empty claim"
+        assert status.startswith(STATUSES), f"row {number}: unknown status {status!r}"
+        if status.startswith("not checked"):
+            assert "(" in status, f"row {number}: 'not checked' needs its reason in parentheses"
+        else:
+            assert TEST_ID.search(ids), f"row {number}: status {status!r} without a test id"
+
+
+def test_claim_numbers_are_unique_and_consecutive():
+    numbers = [int(cells[0][1:]) for cells in _rows()]
+    assert numbers == list(range(1, len(numbers) + 1)), f"claim numbers: {numbers}"
