@@ -1,4 +1,4 @@
-"""Independent reference computations (oracles) for the paper checks.
+"""Independent reference computations (oracles) for the paper checks (D-100).
 
 Nothing here imports ``vm3ac_ref`` or ``tabular``: every quantity is computed
 from its textbook definition with SciPy (``scipy.stats.entropy`` for entropies

@@ -42,7 +42,7 @@ N_QUAD = 300
 TOL_QUAD = 1e-7
 # Odd integrands on symmetric nodes cancel to rounding.
 TOL_SYMMETRY = 1e-14
-# A Monte-Carlo mean is accepted within 4 standard errors (two-sided p ~ 6e-5 per check).
+# A Monte-Carlo mean is accepted within 4 standard errors (two-sided p ~ 6e-5 per check), D-101.
 N_SE = 4.0
 N_STEPS = 10_000
 # Exact tabular expectations of a 2^N-cell table: rounding only.

@@ -37,7 +37,7 @@ from vm3ac_ref.information import log_pi_estimate
 TOL_EXACT = 1e-11
 # Per-sample float64 log-densities of size <= 50: rounding ~1e-13.
 TOL_PER_SAMPLE = 1e-10
-# A Monte-Carlo mean is accepted within 4 standard errors (two-sided p ~ 6e-5 per check).
+# A Monte-Carlo mean is accepted within 4 standard errors (two-sided p ~ 6e-5 per check), D-101.
 N_SE = 4.0
 N_MC = 20_000
 # 120 Gauss-Hermite nodes integrate log(1 - tanh^2 u), u ~ N(0, 4.25), to ~1e-12.

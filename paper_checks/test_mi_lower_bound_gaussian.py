@@ -28,7 +28,7 @@ from vm3ac_ref.distributions import gaussian_log_q
 TOL_CLOSED_FORM = 1e-10
 # minimize_scalar (bounded Brent, xatol 1e-10 on log s^2) locates the minimiser to ~1e-8.
 TOL_ARGMIN = 1e-6
-# A Monte-Carlo mean is accepted within 4 standard errors (two-sided p ~ 6e-5 per check).
+# A Monte-Carlo mean is accepted within 4 standard errors (two-sided p ~ 6e-5 per check), D-101.
 N_SE = 4.0
 N_MC = 20_000
 N_EXAMPLES = 30

@@ -1,20 +1,24 @@
-"""``paper_checks/CLAIMS.md`` cannot drift from the checks it indexes.
+"""``paper_checks/CLAIMS.md`` and ``docs/reading-the-paper.md`` cannot drift from the code.
 
 Every test id the index names must exist (a top-level ``test_*`` function of
-the named file, found by parsing it with ``ast``, so nothing is imported or
-collected), every test function of ``paper_checks/`` must be named by some
-row, and every row must carry a known status and, unless it is "not checked",
-the evidence for it.
+the named file, found by parsing it with ``ast``, so nothing is collected),
+every test function of ``paper_checks/`` must be named by some row, and every
+row must carry a known status and, unless it is "not checked", the evidence
+for it.  The reading guide may name only test ids and ``module.function``
+objects that exist.
 """
 
 from __future__ import annotations
 
 import ast
+import importlib
 import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 CLAIMS = ROOT / "paper_checks" / "CLAIMS.md"
+GUIDE = ROOT / "docs" / "reading-the-paper.md"
+DOTTED = re.compile(r"`((?:vm3ac_ref|tabular)\.[\w.]+)`")
 TEST_ID = re.compile(r"`((?:paper_checks|tests)/[\w/]+\.py)::(\w+)`")
 ROW = re.compile(r"^\| (C\d{2}) \|")
 CELL_SPLIT = re.compile(r"(?<!\\)\|")  # a Markdown cell boundary: an unescaped pipe
@@ -41,16 +45,36 @@ def _rows() -> list[list[str]]:
     return rows
 
 
-def _listed_ids() -> set[tuple[str, str]]:
-    return set(TEST_ID.findall(CLAIMS.read_text(encoding="utf-8")))
+def _listed_ids(doc: Path = CLAIMS) -> set[tuple[str, str]]:
+    return set(TEST_ID.findall(doc.read_text(encoding="utf-8")))
+
+
+def _missing_ids(doc: Path) -> list[str]:
+    return [
+        f"{path}::{name}"
+        for path, name in sorted(_listed_ids(doc))
+        if not (ROOT / path).is_file() or name not in _test_functions(ROOT / path)
+    ]
+
+
+def _resolves(dotted: str) -> bool:
+    """Whether ``package.module.attr...`` names an importable object."""
+    parts = dotted.split(".")
+    for k in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:k]))
+        except ImportError:
+            continue
+        for attr in parts[k:]:
+            if not hasattr(obj, attr):
+                return False
+            obj = getattr(obj, attr)
+        return True
+    return False
 
 
 def test_every_listed_test_id_exists():
-    missing = [
-        f"{path}::{name}"
-        for path, name in sorted(_listed_ids())
-        if not (ROOT / path).is_file() or name not in _test_functions(ROOT / path)
-    ]
+    missing = _missing_ids(CLAIMS)
     assert not missing, f"CLAIMS.md names test ids that do not exist: {missing}"
 
 
@@ -82,3 +106,11 @@ def test_every_claim_row_has_a_known_status_and_its_evidence():
 def test_claim_numbers_are_unique_and_consecutive():
     numbers = [int(cells[0][1:]) for cells in _rows()]
     assert numbers == list(range(1, len(numbers) + 1)), f"claim numbers: {numbers}"
+
+
+def test_reading_guide_names_only_existing_checks_and_functions():
+    text = GUIDE.read_text(encoding="utf-8")
+    missing = _missing_ids(GUIDE)
+    assert not missing, f"reading-the-paper.md names test ids that do not exist: {missing}"
+    unresolved = sorted(name for name in set(DOTTED.findall(text)) if not _resolves(name))
+    assert not unresolved, f"reading-the-paper.md names objects that do not exist: {unresolved}"
