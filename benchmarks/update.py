@@ -17,18 +17,24 @@ networks (two hidden layers of 128, Appendix E), with ONE BLAS thread
   best the step could do if everything but the products were free;
   ``adam``: the two Adam steps alone.  Together they say what limits it.
 
-    python benchmarks/update.py [--envs cn3 mw3] [--repeats 40] [--batch 128] [--mallopt]
+    python benchmarks/update.py [--envs cn3 mw3] [--repeats 40] [--batch 128]
+                                [--allocator both|default|tuned]
 
-``--mallopt`` (glibc only) stops the allocator from returning freed memory to
-the OS, so fresh arrays do not page-fault; it shows how much of the step is
-allocation cost.  The target of issue 5 is a fraction >= 0.6 for cn3 float32.
+``alloc`` (D-154): ``default`` is glibc as it comes; ``tuned`` is
+``vm3ac_ref.train.tune_allocator`` (D-152, what ``VM3AC_TUNE_MALLOC=1`` does
+for training), which stops the allocator from returning freed memory to the
+OS, so fresh arrays do not page-fault.  The allocator setting is
+process-wide and cannot be undone, so ``both`` (the default) measures
+``default`` here and ``tuned`` in a child process.  The target of issue 5
+is a fraction >= 0.6 for cn3 float32.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -37,6 +43,7 @@ from threadpoolctl import threadpool_limits
 from vm3ac_ref.config import resolve_config
 from vm3ac_ref.networks import Batch, Dims
 from vm3ac_ref.optim import AdamConfig, adam_step
+from vm3ac_ref.train import tune_allocator
 from vm3ac_ref.update import compute_gradients, init_state, sample_noise, update_step
 
 #: Fallback (N, O, A, X) when the environments cannot be built: cn3 = our
@@ -150,24 +157,14 @@ def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
     }
 
 
-def format_row(r: dict) -> str:
+def format_row(r: dict, alloc: str) -> str:
     """One printed line of :func:`measure`'s numbers."""
     d = r["dims"]
     numbers = (
-        f"{r['env']:5} {r['dtype']:8} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
+        f"{r['env']:5} {r['dtype']:8} {alloc:7} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
         f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f}"
     )
     return f"{numbers}  ({d.n_agents}, {d.obs_dim}, {d.act_dim}, {d.x_dim}) from {r['source']}"
-
-
-def use_mallopt() -> None:
-    """glibc: keep freed memory in the process (no trimming, no mmap for big arrays)."""
-    libc = ctypes.CDLL("libc.so.6")
-    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3  # malloc.h
-    settings = ((m_trim_threshold, 2**30), (m_top_pad, 2**26), (m_mmap_threshold, 2**30))
-    for option, value in settings:
-        if libc.mallopt(option, value) != 1:
-            raise OSError(f"mallopt({option}) failed")
 
 
 def main(argv=None) -> None:
@@ -177,19 +174,30 @@ def main(argv=None) -> None:
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=40)
-    parser.add_argument("--mallopt", action="store_true", help="glibc: no trimming (see docstring)")
-    args = parser.parse_args(argv)
-    if args.mallopt:
-        use_mallopt()
-    print(
-        f"{'env':5} {'dtype':8} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} {'ref GF/s':>8} "
-        f"{'fraction':>8} {'replay ms':>9} {'adam ms':>7}  dims (N, O, A, X)"
+    parser.add_argument(
+        "--allocator", choices=("both", "default", "tuned"), default="both", help="see docstring"
     )
+    parser.add_argument("--no-header", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    alloc = "default" if args.allocator == "both" else args.allocator
+    if alloc == "tuned" and not tune_allocator():
+        raise SystemExit("--allocator tuned: not a glibc system (tune_allocator is a no-op)")
+    if not args.no_header:
+        print(
+            f"{'env':5} {'dtype':8} {'alloc':7} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} "
+            f"{'ref GF/s':>8} {'fraction':>8} {'replay ms':>9} {'adam ms':>7}  dims (N, O, A, X)"
+        )
     with threadpool_limits(1):
         for name in args.envs:
             for dtype in args.dtypes:
-                print(format_row(measure(name, dtype, args.batch, args.repeats)))
-    print(f"target: fraction >= {TARGET_FRACTION} for cn3 float32 at batch 128 (issue 5)")
+                print(format_row(measure(name, dtype, args.batch, args.repeats), alloc), flush=True)
+    if args.allocator == "both":
+        child = [sys.executable, __file__, "--allocator", "tuned", "--no-header"]
+        child += ["--envs", *args.envs, "--dtypes", *args.dtypes]
+        child += ["--batch", str(args.batch), "--repeats", str(args.repeats)]
+        subprocess.run(child, check=True)
+    if not args.no_header:
+        print(f"target: fraction >= {TARGET_FRACTION} for cn3 float32 at batch 128 (issue 5)")
 
 
 if __name__ == "__main__":

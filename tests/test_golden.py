@@ -494,3 +494,16 @@ def test_baseline_configurations_are_refused():
     config = resolve_config("cn3", "maddpg", {"hidden": "8", "batch_size": 4})
     with pytest.raises(ValueError, match="VM3ACConfig"):
         golden.export_update_trace(config, DIMS, 1)
+
+
+def test_per_episode_training_trace_ends_where_the_loop_ends(tmp_path):
+    """With per-episode targets the traced run (train.end_episode) equals train.train bitwise."""
+    sets = TRAIN_SETS | {"total_steps": 60, "seed": 5, "target_update": "per_episode"}
+    config = resolve_config("cn3", "vm3ac", sets)
+    _, run = golden.export_training_trace(config, 60)
+    saved = train(config, tmp_path / "run")
+    assert run.episodes == saved.episodes >= 1  # cn3 episodes last at most 50 steps
+    for buf in golden.OPTIMIZERS:
+        np.testing.assert_array_equal(run.state.params[buf].flat, saved.state.params[buf].flat)
+    np.testing.assert_array_equal(run.state.target.flat, saved.state.target.flat)
+    assert not np.array_equal(run.state.target.flat, new_run(config, run.dims).state.target.flat)

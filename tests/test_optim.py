@@ -220,3 +220,51 @@ def test_polyak_rejects_shape_or_dtype_mismatch():
         polyak_update(np.zeros(3), np.ones(4), 0.5)
     with pytest.raises(ValueError, match=r"must match"):
         polyak_update(np.zeros(3), np.ones(3, np.float32), 0.5)
+
+
+# ------------------------------------------------ D-150: fewer temporaries
+def _adam_one_expression_per_line(params, grads, state, cfg):
+    """adam_step as first written: each operation a new array (the D-150 reference)."""
+    t = state.t + 1
+    m = cfg.beta1 * state.m + (1.0 - cfg.beta1) * grads
+    v = cfg.beta2 * state.v + (1.0 - cfg.beta2) * grads * grads
+    m_hat = m / (1.0 - cfg.beta1**t)
+    v_hat = v / (1.0 - cfg.beta2**t)
+    return params - cfg.lr * m_hat / (np.sqrt(v_hat) + cfg.eps), m, v
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(
+    seed=seeds,
+    dtype=st.sampled_from(["float32", "float64"]),
+    t=st.integers(0, 10_000),
+    lr=lr_st,
+    beta1=st.floats(0.0, 0.99),
+    beta2=st.floats(0.9, 0.9999),
+)
+@example(seed=0, dtype="float32", t=0, lr=3e-4, beta1=0.9, beta2=0.999)
+def test_adam_with_out_buffers_is_bitwise_the_plain_expression(seed, dtype, t, lr, beta1, beta2):
+    """D-150: the out= form performs the same operations, so every bit of the result agrees."""
+    rng = np.random.default_rng(seed)
+    P = 257
+    theta = (rng.standard_normal(P) * 10.0 ** rng.uniform(-3, 3)).astype(dtype)  # (P,)
+    g = (rng.standard_normal(P) * 10.0 ** rng.uniform(-6, 4)).astype(dtype)  # (P,)
+    g[::7] = 0.0
+    state = AdamState(rng.standard_normal(P).astype(dtype), rng.random(P).astype(dtype), t)
+    cfg = AdamConfig(lr=lr, beta1=beta1, beta2=beta2)
+    new, new_state = adam_step(theta, g, state, cfg)
+    ref = _adam_one_expression_per_line(theta, g, state, cfg)
+    for got, want in zip((new, new_state.m, new_state.v), ref, strict=True):
+        assert got.dtype == want.dtype == np.dtype(dtype)
+        assert got.tobytes() == want.tobytes()
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(seed=seeds, dtype=st.sampled_from(["float32", "float64"]), tau=st.floats(0.0, 1.0))
+def test_polyak_with_one_temporary_is_bitwise_the_plain_expression(seed, dtype, tau):
+    """D-150: ``tau s + (1 - tau) t`` computed into one new array equals the plain expression."""
+    rng = np.random.default_rng(seed)
+    target, source = (rng.standard_normal(64).astype(dtype) for _ in range(2))  # (P,)
+    want = tau * source + (1.0 - tau) * target  # (P,)
+    got = polyak_update(target, source, tau)
+    assert got.dtype == want.dtype and got.tobytes() == want.tobytes()

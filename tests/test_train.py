@@ -455,3 +455,50 @@ def test_every_algorithm_trains_evaluates_and_resumes_on_every_preset(tmp_path, 
     run = T.resume(tmp_path / "r", total_steps=8)
     saved, res, _ = T.evaluate_saved(tmp_path / "r", episodes=1, exec_z="shared_seed")
     assert run.step == 8 and saved.step == 8 and np.isfinite(res.mean)
+
+
+# ---------------------------------------------------------- allocator (D-152)
+def test_allocator_tuning_is_opt_in_and_a_no_op_outside_glibc(monkeypatch):
+    """Without VM3AC_TUNE_MALLOC=1 nothing is called; a non-glibc C library is left alone."""
+    calls = []
+    monkeypatch.delenv(T.TUNE_MALLOC_ENV, raising=False)
+    monkeypatch.setattr(T, "tune_allocator", lambda: calls.append(1) or True)
+    assert T.tune_allocator_if_asked() is False and not calls
+    monkeypatch.setenv(T.TUNE_MALLOC_ENV, "1")
+    assert T.tune_allocator_if_asked() is True and calls == [1]
+    monkeypatch.undo()
+    monkeypatch.setattr(T.platform, "libc_ver", lambda: ("", ""))
+    monkeypatch.setattr(T.ctypes, "CDLL", lambda *a: pytest.fail("CDLL loaded outside glibc"))
+    assert T.tune_allocator() is False
+
+
+def test_tuned_allocator_trains_bitwise_the_same_run(tmp_path):
+    """D-152: the same run with VM3AC_TUNE_MALLOC=1 (a fresh process) writes the same checkpoint."""
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from vm3ac_ref import train as T\n"
+        "from vm3ac_ref.config import resolve_config\n"
+        "cfg = resolve_config('cn3', 'vm3ac', {'hidden': '16,16', 'batch_size': 32,\n"
+        "    'warmup_steps': 50, 'buffer_size': 10000, 'total_steps': 90, 'eval_every': 1000})\n"
+        "T.train(cfg, sys.argv[1])\n"
+        "print(T.tune_allocator_if_asked())\n"
+    )
+    outputs = []
+    for flag, name in (("0", "plain"), ("1", "tuned")):
+        env = os.environ | {T.TUNE_MALLOC_ENV: flag}
+        done = subprocess.run(
+            [sys.executable, "-c", code, str(tmp_path / name)],
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+        assert done.returncode == 0, done.stderr
+        outputs.append(done.stdout.strip())
+    assert outputs == ["False", str(platform.libc_ver()[0] == "glibc")]
+    assert_same_checkpoint(tmp_path / "plain", tmp_path / "tuned")

@@ -9,6 +9,7 @@ of the golden-trace format.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
@@ -26,7 +27,7 @@ class FlatParams:
 
     def __init__(self, shapes: Mapping[str, tuple[int, ...]], flat: np.ndarray):
         self.shapes = {k: tuple(int(d) for d in v) for k, v in shapes.items()}
-        sizes = [int(np.prod(s)) for s in self.shapes.values()]
+        sizes = [math.prod(s) for s in self.shapes.values()]
         total = int(sum(sizes))
         check_float_array(flat, "flat", ndim=1, finite=False)
         if flat.shape != (total,):
@@ -53,7 +54,7 @@ class FlatParams:
     @classmethod
     def zeros(cls, shapes: Mapping[str, tuple[int, ...]], dtype) -> FlatParams:
         """A zero buffer of the given layout."""
-        total = int(sum(int(np.prod(s)) for s in shapes.values()))
+        total = int(sum(math.prod(s) for s in shapes.values()))
         return cls(shapes, np.zeros(total, dtype=dtype))
 
     def with_flat(self, flat: np.ndarray) -> FlatParams:

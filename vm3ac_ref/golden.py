@@ -541,15 +541,11 @@ def _traced_advance(trace: Trace, run, env) -> None:
     starting = run.episode is None
     done = train.env_step(run, env)
     _add_env_step(trace, run, copies, t, starting)
-    tc = run.config.train
-    if run.step >= max(tc.warmup_steps, 1) and run.step % tc.update_every == 0:
-        for _ in range(tc.updates_per_block):
+    if train.updates_due(run):
+        for _ in range(run.config.train.updates_per_block):
             _traced_replay_update(trace, run)
     if done:
-        if run.config.algo.target_update == "per_episode" and run.state.n_updates > 0:
-            run.state = train.polyak_targets(run.state, run.config.algo)
-        run.episodes += 1
-        run.episode = None
+        train.end_episode(run)
 
 
 def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, command=None):

@@ -30,24 +30,42 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref._state import (
+    CHOICES,
+    TrainState,
+    adam_steps,
+    check_config_fields,
+    check_discount_fields,
+    check_gradients,
+    check_noise_request,
+    flatten_grads,
+    initial_state,
+    polyak_into_target,
+    raise_if_nonfinite,
+    state_from_layouts,
+    state_to_arrays,
+)
 from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.losses import critic_target as sac_critic_target
+from vm3ac_ref.losses import value_loss
 from vm3ac_ref.networks import (
     Batch,
     Dims,
     Noise,
     action_columns,
     actor_q_input,
+    check_act_inputs,
     check_batch,
+    check_fields,
+    init_buffers,
     mlp_apply,
     mlp_backward_partial,
     q_input,
     scalar_forward,
     stack_input,
+    stack_layouts,
 )
-from vm3ac_ref.nn import MLPSpec, mlp_init
-from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_step, polyak_update
-from vm3ac_ref.update import TrainState, state_to_arrays
+from vm3ac_ref.nn import MLPSpec
 
 __all__ = [
     "ALGO",
@@ -67,24 +85,6 @@ ALGO = "maddpg"
 # The latent of MADDPG: none, so the training loop draws no per-episode latent.
 LATENT_PER_EPISODE = False
 OPTIMIZERS = ("actor", "critic")
-# Allowed values of the string fields shared by the baselines' configurations.
-CHOICES = {"target_update": ("per_step", "per_episode"), "dtype": ("float64", "float32")}
-
-
-def check_config_fields(obj, choices: Mapping, positive=(), non_negative=()) -> None:
-    """Raise ValueError naming the first field of ``obj`` outside its allowed values or range."""
-    owner = type(obj).__name__
-    for name, allowed in choices.items():
-        if getattr(obj, name) not in allowed:
-            raise ValueError(
-                f"{owner}.{name}: expected one of {allowed}, got {getattr(obj, name)!r}"
-            )
-    for name in positive:
-        if not getattr(obj, name) > 0:
-            raise ValueError(f"{owner}.{name}: expected > 0, got {getattr(obj, name)!r}")
-    for name in non_negative:
-        if not getattr(obj, name) >= 0:
-            raise ValueError(f"{owner}.{name}: expected >= 0, got {getattr(obj, name)!r}")
 
 
 @dataclass(frozen=True)
@@ -137,12 +137,7 @@ class MADDPGConfig:
             ("lr", "batch_size"),
             ("explore_sigma", "policy_reg"),
         )
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"MADDPGConfig.gamma: expected in [0, 1), got {self.gamma}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"MADDPGConfig.tau: expected in (0, 1], got {self.tau}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise ValueError(f"MADDPGConfig.hidden: expected positive widths, got {self.hidden}")
+        check_discount_fields(self)
 
     @property
     def latent_dim(self) -> int:
@@ -158,26 +153,24 @@ def network_specs(dims: Dims, cfg: MADDPGConfig) -> dict[str, MLPSpec]:
     return {"policy": MLPSpec(O, h, A, "none"), "q": MLPSpec(X + N * A, h, 1, "none")}
 
 
+# D-110: the tensors of each buffer, by network kind.
+BUFFER_GROUPS = {"actor": ("policy",), "critic": ("q",), "target": ("policy", "q")}
+
+
+def network_stacks(dims: Dims, cfg: MADDPGConfig) -> dict[str, tuple[MLPSpec, int]]:
+    """``{kind: (spec, N)}``: one network per agent of each kind."""
+    return {k: (spec, dims.n_agents) for k, spec in network_specs(dims, cfg).items()}
+
+
 def buffer_layouts(dims: Dims, cfg: MADDPGConfig) -> dict[str, dict[str, tuple[int, ...]]]:
     """Names and shapes of the ``actor``, ``critic`` and ``target`` buffers (D-110)."""
-    specs = network_specs(dims, cfg)
-    shapes = {k: s.param_shapes(dims.n_agents) for k, s in specs.items()}
-    policy = {f"policy/{k}": v for k, v in shapes["policy"].items()}
-    q = {f"q/{k}": v for k, v in shapes["q"].items()}
-    return {"actor": policy, "critic": q, "target": policy | q}
+    return stack_layouts(BUFFER_GROUPS, network_stacks(dims, cfg))
 
 
 def init_state(rng: np.random.Generator, dims: Dims, cfg: MADDPGConfig) -> TrainState:
     """Initial networks (D-03; draw order policy, q), targets equal to them, zero Adam moments."""
-    specs, dt = network_specs(dims, cfg), np.dtype(cfg.dtype)
-    arrays = {}
-    for kind in ("policy", "q"):
-        params = mlp_init(rng, specs[kind], dims.n_agents, dt)
-        arrays.update({f"{kind}/{k}": v for k, v in params.items()})
-    lay = buffer_layouts(dims, cfg)
-    bufs = {b: FlatParams.from_arrays({k: arrays[k] for k in lay[b]}) for b in lay}
-    params = {k: bufs[k] for k in OPTIMIZERS}
-    return TrainState(params, bufs["target"], {k: adam_init(params[k].flat) for k in params}, 0)
+    bufs = init_buffers(rng, BUFFER_GROUPS, network_stacks(dims, cfg), cfg.dtype)
+    return initial_state(bufs, OPTIMIZERS)
 
 
 def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: MADDPGConfig) -> Noise:
@@ -186,11 +179,7 @@ def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: MAD
     Returns ``z (B, 0)``, ``eps (N, B, 0)``, ``z_extra (0, B, 0)``; ``rng`` is
     validated but its state is left unchanged.
     """
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected numpy.random.Generator, got {type(rng).__name__}")
-    if int(batch_size) < 1:
-        raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
-    B, dt = int(batch_size), np.dtype(cfg.dtype)
+    B, dt = check_noise_request(rng, batch_size), np.dtype(cfg.dtype)
     empty = np.zeros((dims.n_agents, B, 0), dtype=dt)  # (N, B, 0)
     return Noise(np.zeros((B, 0), dtype=dt), empty, np.zeros((0, B, 0), dtype=dt))
 
@@ -216,7 +205,7 @@ def critic_target(target: FlatParams, batch: Batch, cfg: MADDPGConfig, dims: Dim
     a_next, _, _ = policy_forward(target.group("policy"), batch.obs_next)  # (N, B, A)
     q_in = q_input(batch.x_next, batch.obs_next, a_next, True)  # (B, X + N A)
     q_next, _ = scalar_forward(target.group("q"), stack_input(q_in, dims.n_agents))  # (N, B)
-    return batch.rewards + cfg.gamma * (1.0 - batch.terminated) * q_next  # (N, B)
+    return sac_critic_target(batch.rewards, batch.terminated, q_next, cfg.gamma)  # (N, B)
 
 
 def critic_loss(
@@ -226,14 +215,11 @@ def critic_loss(
 
     ``L(theta^i) = (1/B) sum_b (Q^i(x_b, a^1_b, ..., a^N_b) - y^i_b)^2 / 2``,
     buffer actions, ``y (N, B)`` a constant.  Returns ``(loss (N,), grads of q)``.
+    This is the regression of :func:`vm3ac_ref.losses.value_loss` on a stack of
+    N scalar heads, so that function computes it.
     """
-    n, b = y.shape
     q_in = q_input(batch.x, batch.obs, batch.actions, True)  # (B, X + N A)
-    values, cache = scalar_forward(q, stack_input(q_in, n))  # (N, B)
-    resid = values - y  # (N, B)
-    loss = 0.5 * np.mean(resid * resid, axis=1)  # (N,)
-    _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True)
-    return loss, grads
+    return value_loss(q, q_in, y)
 
 
 def actor_loss(
@@ -266,39 +252,6 @@ def actor_loss(
 
 
 # ----------------------------------------------------------------- gradients
-def flatten_grads(layout: FlatParams, grads: Mapping[str, np.ndarray]) -> FlatParams:
-    """Gradients ``{name: array}`` covering every tensor of ``layout`` as one flat buffer."""
-    if set(grads) != set(layout.names()):
-        raise ValueError(f"gradients {sorted(grads)} do not cover the buffer {layout.names()}")
-    return layout.with_flat(np.concatenate([grads[k].ravel() for k in layout.names()]))
-
-
-def raise_if_nonfinite(name: str, values: np.ndarray) -> None:
-    """FloatingPointError naming ``name`` and the agent (first axis) of a non-finite value.
-
-    A scalar (a joint quantity such as MAVEN's ``loss_mi``) names no agent.
-    """
-    bad = ~np.isfinite(values)
-    if np.any(bad) and values.ndim == 0:
-        raise FloatingPointError(f"{name} is not finite: {values}")
-    if np.any(bad):
-        agent = int(np.argwhere(bad)[0][0])
-        raise FloatingPointError(f"{name} is not finite for agent {agent}: {values}")
-
-
-def check_gradients(buf: str, grads: FlatParams, n_agents: int) -> None:
-    """FloatingPointError naming the tensor and agent of a non-finite gradient.
-
-    The agent of a stacked tensor is its first index modulo N (a stack of 2N
-    twin critics holds ``Q^{i,k}`` at ``(k-1) N + i``).
-    """
-    for name in grads.names():
-        g = grads[name]
-        if not np.all(np.isfinite(g)):
-            agent = int(np.argwhere(~np.isfinite(g))[0][0]) % n_agents
-            raise FloatingPointError(f"gradient {buf}/{name} is not finite for agent {agent}")
-
-
 def compute_gradients(
     state: TrainState, batch: Batch, noise: Noise, cfg: MADDPGConfig, dims: Dims
 ) -> tuple[dict[str, FlatParams], dict[str, np.ndarray]]:
@@ -334,8 +287,7 @@ def compute_gradients(
 def polyak_targets(state: TrainState, cfg: MADDPGConfig) -> TrainState:
     """``mu' <- tau mu + (1 - tau) mu'``, ``Q' <- tau Q + (1 - tau) Q'`` in one op; a new state."""
     source = np.concatenate([state.params["actor"].flat, state.params["critic"].flat])  # (P,)
-    new_target = state.target.with_flat(polyak_update(state.target.flat, source, cfg.tau))
-    return TrainState(state.params, new_target, state.adam, state.n_updates)
+    return polyak_into_target(state, source, cfg.tau)
 
 
 def update_step(
@@ -353,12 +305,7 @@ def update_step(
     B = check_batch(batch, dims, cfg.dtype)
     _check_empty_noise(noise, B, dims, cfg)
     grads, losses = compute_gradients(state, batch, noise, cfg, dims)
-    adam_cfg = AdamConfig(lr=cfg.lr)
-    params, adam = {}, {}
-    for k in OPTIMIZERS:  # the two optimizers, not agents
-        new_flat, adam[k] = adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
-        params[k] = state.params[k].with_flat(new_flat)
-    new = TrainState(params, state.target, adam, state.n_updates + 1)
+    new = adam_steps(state, grads, OPTIMIZERS, cfg.lr)
     if cfg.target_update == "per_step":
         new = polyak_targets(new, cfg)
     info = {k: float(np.mean(losses[k])) for k in ("loss_q", "loss_actor")}
@@ -371,10 +318,7 @@ def _check_empty_noise(noise: Noise, batch_size: int, dims: Dims, cfg: MADDPGCon
     """The noise of an update step must be the empty value of :func:`sample_noise`."""
     B, N = batch_size, dims.n_agents
     expected = {"z": ((B, 0), "BZ"), "eps": ((N, B, 0), "NBA"), "z_extra": ((0, B, 0), "LBZ")}
-    for name, (shape, letters) in expected.items():
-        arr = getattr(noise, name)
-        check_float_array(arr, f"noise.{name}", dtype=cfg.dtype)
-        check_shape(arr, f"noise.{name}", shape, letters)
+    check_fields(noise, "noise", expected, cfg.dtype)
 
 
 # ----------------------------------------------------------------- execution
@@ -395,14 +339,7 @@ def policy_act(
     Shapes: ``obs (N, B, O)``, ``eps (N, B, A)`` standard normal ->
     ``(N, B, A)`` in [-1, 1].
     """
-    N, O, A = dims.n_agents, dims.obs_dim, dims.act_dim
-    check_float_array(obs, "obs", ndim=3, dtype=cfg.dtype)
-    check_shape(obs, "obs", (N, None, O), "NBO")
-    B = obs.shape[1]
-    check_float_array(z, "z", dtype=cfg.dtype)
-    check_shape(z, "z", (B, 0) if z.ndim == 2 else (N, B, 0), "BZ" if z.ndim == 2 else "NBZ")
-    check_float_array(eps, "eps", dtype=cfg.dtype)
-    check_shape(eps, "eps", (N, B, A), "NBA")
+    check_act_inputs(obs, z, eps, dims, 0, cfg.dtype)
     mu, _, _ = policy_forward(actor.group("policy"), obs)  # (N, B, A)
     if mean:
         return mu
@@ -410,37 +347,6 @@ def policy_act(
 
 
 # --------------------------------------------------------------- checkpoints
-def read_vector(arrays: Mapping[str, np.ndarray], key: str, layout, dtype) -> np.ndarray:
-    """A copy of ``arrays[key]``, checked to be the flat vector of ``layout`` in ``dtype``."""
-    if key not in arrays:
-        raise ValueError(f"state_from_arrays: missing array {key!r}")
-    vec = np.asarray(arrays[key])
-    expected = (sum(int(np.prod(s)) for s in layout.values()),)
-    if vec.shape != expected or vec.dtype != np.dtype(dtype):
-        raise ValueError(
-            f"state_from_arrays: {key} expected {np.dtype(dtype)} {expected}, "
-            f"got {vec.dtype} {vec.shape}"
-        )
-    return vec.copy()
-
-
-def state_from_layouts(
-    arrays: Mapping[str, np.ndarray], layouts: Mapping[str, Mapping], optimizers, dtype
-) -> TrainState:
-    """A TrainState from ``arrays`` for the buffers ``layouts`` (optimizers plus ``target``)."""
-    params = {
-        k: FlatParams(layouts[k], read_vector(arrays, f"params/{k}", layouts[k], dtype))
-        for k in optimizers
-    }
-    target = FlatParams(layouts["target"], read_vector(arrays, "target", layouts["target"], dtype))
-    adam = {}
-    for k in optimizers:
-        m = read_vector(arrays, f"adam/{k}/m", layouts[k], dtype)
-        v = read_vector(arrays, f"adam/{k}/v", layouts[k], dtype)
-        adam[k] = AdamState(m, v, int(arrays[f"adam/{k}/t"]))
-    return TrainState(params, target, adam, int(arrays["n_updates"]))
-
-
 def state_from_arrays(
     arrays: Mapping[str, np.ndarray], dims: Dims, cfg: MADDPGConfig
 ) -> TrainState:

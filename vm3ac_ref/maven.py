@@ -36,6 +36,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref._state import (
+    CHOICES,
+    TrainState,
+    adam_steps,
+    check_config_fields,
+    check_discount_fields,
+    check_gradients,
+    check_noise_request,
+    flatten_grads,
+    initial_state,
+    polyak_into_target,
+    raise_if_nonfinite,
+    state_from_layouts,
+    state_to_arrays,
+)
 from vm3ac_ref.distributions import (
     squashed_gaussian_backward,
     squashed_gaussian_log_prob,
@@ -43,14 +58,6 @@ from vm3ac_ref.distributions import (
 )
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import critic_loss, critic_target, value_loss, value_target
-from vm3ac_ref.maddpg import (
-    CHOICES,
-    check_config_fields,
-    check_gradients,
-    flatten_grads,
-    raise_if_nonfinite,
-    state_from_layouts,
-)
 from vm3ac_ref.networks import (
     Batch,
     Dims,
@@ -58,7 +65,9 @@ from vm3ac_ref.networks import (
     action_columns,
     actor_q_input,
     agent_slice,
+    check_act_inputs,
     check_batch,
+    init_buffers,
     mlp_apply,
     mlp_backward_partial,
     policy_backward,
@@ -67,10 +76,9 @@ from vm3ac_ref.networks import (
     q_input,
     scalar_forward,
     stack_input,
+    stack_layouts,
 )
-from vm3ac_ref.nn import MLPSpec, mlp_init
-from vm3ac_ref.optim import AdamConfig, adam_init, adam_step, polyak_update
-from vm3ac_ref.update import TrainState, state_to_arrays
+from vm3ac_ref.nn import MLPSpec
 
 __all__ = [
     "ALGO",
@@ -153,12 +161,7 @@ class MAVENConfig:
         check_config_fields(self, choices, ("lr", "batch_size"), non_negative)
         if not (isinstance(self.n_latents, int) and self.n_latents >= 2):
             raise ValueError(f"MAVENConfig.n_latents: expected an int >= 2, got {self.n_latents!r}")
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"MAVENConfig.gamma: expected in [0, 1), got {self.gamma}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"MAVENConfig.tau: expected in (0, 1], got {self.tau}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise ValueError(f"MAVENConfig.hidden: expected positive widths, got {self.hidden}")
+        check_discount_fields(self)
         if self.log_std_min >= self.log_std_max:
             raise ValueError("MAVENConfig: expected log_std_min < log_std_max")
 
@@ -212,34 +215,20 @@ def network_specs(dims: Dims, cfg: MAVENConfig) -> dict[str, tuple[MLPSpec, int]
     return specs
 
 
+# D-126: the tensors of each buffer, by network kind (``latent`` only when learned).
+BUFFER_GROUPS = {"actor": ("policy", "disc"), "critic": ("q", "v"), "target": ("v",)}
+BUFFER_GROUPS["latent"] = ("zpol",)
+
+
 def buffer_layouts(dims: Dims, cfg: MAVENConfig) -> dict[str, dict[str, tuple[int, ...]]]:
     """Names and shapes of ``actor``, ``critic``, ``target`` (and ``latent``) buffers (D-126)."""
-    groups = {"actor": ("policy", "disc"), "critic": ("q", "v"), "target": ("v",)}
-    groups["latent"] = ("zpol",)
-    specs = network_specs(dims, cfg)
-    layouts = {}
-    for buf, kinds in groups.items():
-        shapes = {
-            f"{kind}/{k}": s
-            for kind in kinds
-            if kind in specs
-            for k, s in specs[kind][0].param_shapes(specs[kind][1]).items()
-        }
-        if shapes:
-            layouts[buf] = shapes
-    return layouts
+    return stack_layouts(BUFFER_GROUPS, network_specs(dims, cfg))
 
 
 def init_state(rng: np.random.Generator, dims: Dims, cfg: MAVENConfig) -> TrainState:
     """Initial networks (D-03; draw order policy, disc, q, v, zpol), ``V_bar = V``, zero moments."""
-    arrays = {}
-    for kind, (spec, n) in network_specs(dims, cfg).items():
-        params = mlp_init(rng, spec, n, np.dtype(cfg.dtype))
-        arrays.update({f"{kind}/{k}": v for k, v in params.items()})
-    lay = buffer_layouts(dims, cfg)
-    bufs = {b: FlatParams.from_arrays({k: arrays[k] for k in lay[b]}) for b in lay}
-    params = {k: bufs[k] for k in optimizers(cfg)}
-    return TrainState(params, bufs["target"], {k: adam_init(params[k].flat) for k in params}, 0)
+    bufs = init_buffers(rng, BUFFER_GROUPS, network_specs(dims, cfg), cfg.dtype)
+    return initial_state(bufs, optimizers(cfg))
 
 
 def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: MAVENConfig) -> Noise:
@@ -247,11 +236,7 @@ def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: MAV
 
     MAVEN's latent is data (the stored episode z), not per-step noise (D-125).
     """
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected numpy.random.Generator, got {type(rng).__name__}")
-    if int(batch_size) < 1:
-        raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
-    B, dt = int(batch_size), np.dtype(cfg.dtype)
+    B, dt = check_noise_request(rng, batch_size), np.dtype(cfg.dtype)
     eps = rng.standard_normal((dims.n_agents, B, dims.act_dim)).astype(dt)  # (N, B, A)
     return Noise(np.zeros((B, 0), dtype=dt), eps, np.zeros((0, B, 0), dtype=dt))
 
@@ -424,7 +409,7 @@ def compute_gradients(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, d
         )
     losses = {"loss_actor": loss_pi, "loss_mi": np.array(ce), "loss_v": loss_v, "loss_q": loss_q}
     for name, value in losses.items():
-        raise_if_nonfinite(name, value.T)  # agent first (loss_q is (2, N))
+        raise_if_nonfinite(name, value)  # agent last (loss_q is (2, N))
     grads = {"actor": flatten_grads(actor, g_actor), "critic": flatten_grads(critic, g_critic)}
     for buf, g in grads.items():
         check_gradients(buf, g, dims.n_agents)
@@ -436,8 +421,7 @@ def polyak_targets(state: TrainState, cfg: MAVENConfig) -> TrainState:
     """``V_bar <- tau V + (1 - tau) V_bar`` for every agent (notes 1.4 item 8); a new state."""
     critic = state.params["critic"]
     v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, the target's layout
-    new_target = state.target.with_flat(polyak_update(state.target.flat, v_now, cfg.tau))
-    return TrainState(state.params, new_target, state.adam, state.n_updates)
+    return polyak_into_target(state, v_now, cfg.tau)
 
 
 def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENConfig, dims: Dims):
@@ -452,12 +436,7 @@ def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENCo
     check_float_array(noise.eps, "noise.eps", dtype=cfg.dtype)
     check_shape(noise.eps, "noise.eps", (dims.n_agents, B, dims.act_dim), "NBA")
     grads, losses = compute_gradients(state, batch, noise, cfg, dims)
-    adam_cfg = AdamConfig(lr=cfg.lr)
-    params, adam = dict(state.params), dict(state.adam)
-    for k in STEP_OPTIMIZERS:  # the two optimizers, not agents
-        new_flat, adam[k] = adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
-        params[k] = state.params[k].with_flat(new_flat)
-    new = TrainState(params, state.target, adam, state.n_updates + 1)
+    new = adam_steps(state, grads, STEP_OPTIMIZERS, cfg.lr)
     if cfg.target_update == "per_step":
         new = polyak_targets(new, cfg)
     info = {k: float(np.mean(losses[k])) for k in ("loss_v", "loss_q", "loss_actor", "loss_mi")}
@@ -536,10 +515,8 @@ def on_episode_end(state: TrainState, x0, latent: int, episode_return, cfg: MAVE
     buf = state.params["latent"]
     R_arr = np.array([R], dtype=x0.dtype)  # (1,)
     loss, g, H = latent_policy_loss(buf.group("zpol"), x0[None], z, R_arr, cfg.latent_entropy)
-    grads = flatten_grads(buf, {f"zpol/{k}": v for k, v in g.items()})
-    new_flat, adam = adam_step(buf.flat, grads.flat, state.adam["latent"], AdamConfig(lr=cfg.lr))
-    params = state.params | {"latent": buf.with_flat(new_flat)}
-    new = TrainState(params, state.target, state.adam | {"latent": adam}, state.n_updates)
+    grads = {"latent": flatten_grads(buf, {f"zpol/{k}": v for k, v in g.items()})}
+    new = adam_steps(state, grads, ("latent",), cfg.lr, count=False)  # not a gradient step
     return new, {"loss_latent": loss, "latent_entropy": float(H[0])}
 
 
@@ -552,15 +529,8 @@ def policy_act(actor: FlatParams, obs, z, eps, cfg: MAVENConfig, dims: Dims, mea
     ``mean=True`` returns ``tanh(m_k)``.  Shapes: ``obs (N, B, O)``,
     ``eps (N, B, A)`` -> ``(N, B, A)`` in (-1, 1).
     """
-    N, O, A, K = dims.n_agents, dims.obs_dim, dims.act_dim, cfg.n_latents
-    check_float_array(obs, "obs", ndim=3, dtype=cfg.dtype)
-    check_shape(obs, "obs", (N, None, O), "NBO")
-    B = obs.shape[1]
-    check_float_array(z, "z", dtype=cfg.dtype)
-    check_shape(z, "z", (B, K) if z.ndim == 2 else (N, B, K), "BZ" if z.ndim == 2 else "NBZ")
+    check_act_inputs(obs, z, eps, dims, cfg.n_latents, cfg.dtype)
     _check_one_hot(z, "z")
-    check_float_array(eps, "eps", dtype=cfg.dtype)
-    check_shape(eps, "eps", (N, B, A), "NBA")
     mu, log_std, _ = policy_forward(actor.group("policy"), policy_input(obs, z), cfg)
     return np.tanh(mu if mean else mu + np.exp(log_std) * eps)  # (N, B, A)
 

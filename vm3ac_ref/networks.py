@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref._state import pack_buffers
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import clamp_log_std, clamp_log_std_backward
 from vm3ac_ref.flat import FlatParams
@@ -110,10 +111,7 @@ def check_batch(batch: Batch, dims: Dims, dtype) -> int:
         "obs_next": ((N, B, O), "NBO"),
         "terminated": ((B,), "B"),
     }
-    for name, (shape, letters) in expected.items():
-        arr = getattr(batch, name)
-        check_float_array(arr, f"batch.{name}", dtype=dtype)
-        check_shape(arr, f"batch.{name}", shape, letters)
+    check_fields(batch, "batch", expected, dtype)
     if not np.all((batch.terminated == 0.0) | (batch.terminated == 1.0)):
         raise ValueError("batch.terminated: expected values 0.0 or 1.0 (D-76)")
     if np.any(np.abs(batch.actions) > 1.0):
@@ -129,10 +127,35 @@ def check_noise(noise: Noise, dims: Dims, cfg: VM3ACConfig, batch_size: int) -> 
         "eps": ((dims.n_agents, B, dims.act_dim), "NBA"),
         "z_extra": ((L - 1, B, Z), "LBZ"),
     }
+    check_fields(noise, "noise", expected, cfg.dtype)
+
+
+def check_fields(obj, owner: str, expected: Mapping[str, tuple], dtype) -> None:
+    """ValueError unless each field ``name`` of ``obj`` is a ``dtype`` array of ``expected[name]``.
+
+    ``expected`` maps a field to ``(shape, letters)`` as for :func:`check_shape`;
+    messages name the field as ``owner.name``.
+    """
     for name, (shape, letters) in expected.items():
-        arr = getattr(noise, name)
-        check_float_array(arr, f"noise.{name}", dtype=cfg.dtype)
-        check_shape(arr, f"noise.{name}", shape, letters)
+        arr = getattr(obj, name)
+        check_float_array(arr, f"{owner}.{name}", dtype=dtype)
+        check_shape(arr, f"{owner}.{name}", shape, letters)
+
+
+def check_act_inputs(obs, z, eps, dims: Dims, z_dim: int, dtype) -> int:
+    """``policy_act``'s checks: ``obs (N, B, O)``, ``z (B, Z)`` or ``(N, B, Z)``, ``eps (N, B, A)``.
+
+    Every array of ``dtype``; ``z_dim`` is Z.  Returns B.
+    """
+    N, O, A, Z = dims.n_agents, dims.obs_dim, dims.act_dim, z_dim
+    check_float_array(obs, "obs", ndim=3, dtype=dtype)
+    check_shape(obs, "obs", (N, None, O), "NBO")
+    B = obs.shape[1]
+    check_float_array(z, "z", dtype=dtype)
+    check_shape(z, "z", (B, Z) if z.ndim == 2 else (N, B, Z), "BZ" if z.ndim == 2 else "NBZ")
+    check_float_array(eps, "eps", dtype=dtype)
+    check_shape(eps, "eps", (N, B, A), "NBA")
+    return B
 
 
 def n_latents(cfg: VM3ACConfig) -> int:
@@ -158,25 +181,60 @@ def network_specs(dims: Dims, cfg: VM3ACConfig) -> dict[str, MLPSpec]:
     return specs
 
 
-def _stack_sizes(dims: Dims) -> dict[str, int]:
-    """Networks per kind: N, except the twin critics (2N)."""
+def network_stacks(dims: Dims, cfg: VM3ACConfig) -> dict[str, tuple[MLPSpec, int]]:
+    """``{kind: (spec, stack size)}``: N networks per kind, except the twin critics (2N)."""
     n = dims.n_agents
-    return {"policy": n, "qxi": n, "q": 2 * n, "v": n}
+    sizes = {"policy": n, "qxi": n, "q": 2 * n, "v": n}
+    return {kind: (spec, sizes[kind]) for kind, spec in network_specs(dims, cfg).items()}
+
+
+# The tensors of each flat buffer, by network kind (D-66).
+BUFFER_GROUPS = {"actor": ("policy", "qxi"), "critic": ("q", "v"), "target": ("v",)}
+
+
+def stack_layouts(
+    groups: Mapping[str, tuple[str, ...]], stacks: Mapping[str, tuple[MLPSpec, int]]
+) -> dict[str, dict[str, tuple[int, ...]]]:
+    """Names ``kind/tensor`` and shapes of each buffer ``{buf: kinds}`` of ``groups``.
+
+    ``stacks`` is ``{kind: (spec, stack size)}``; a kind it lacks is skipped,
+    and a buffer left without tensors is omitted.
+    """
+    layouts: dict[str, dict[str, tuple[int, ...]]] = {}
+    for buf, kinds in groups.items():
+        shapes = {
+            f"{kind}/{name}": shape
+            for kind in kinds
+            if kind in stacks
+            for name, shape in stacks[kind][0].param_shapes(stacks[kind][1]).items()
+        }
+        if shapes:
+            layouts[buf] = shapes
+    return layouts
+
+
+def init_buffers(
+    rng: np.random.Generator,
+    groups: Mapping[str, tuple[str, ...]],
+    stacks: Mapping[str, tuple[MLPSpec, int]],
+    dtype,
+) -> dict[str, FlatParams]:
+    """Initial flat buffers of :func:`stack_layouts` ``(groups, stacks)`` (D-03).
+
+    ``mlp_init`` of every stack in the order of ``stacks`` (the draw order),
+    then each buffer copies its kinds' tensors (a kind in two buffers, e.g.
+    V and its target, starts equal in both).
+    """
+    arrays = {}
+    for kind, (spec, n) in stacks.items():
+        params = mlp_init(rng, spec, n, np.dtype(dtype))
+        arrays.update({f"{kind}/{k}": v for k, v in params.items()})  # "policy/W0" (n, I, H)
+    return pack_buffers(arrays, stack_layouts(groups, stacks))
 
 
 def buffer_layouts(dims: Dims, cfg: VM3ACConfig) -> dict[str, dict[str, tuple[int, ...]]]:
     """Names and shapes of the ``actor``, ``critic`` and ``target`` buffers (D-66)."""
-    specs, sizes = network_specs(dims, cfg), _stack_sizes(dims)
-    groups = {"actor": ("policy", "qxi"), "critic": ("q", "v"), "target": ("v",)}
-    layouts: dict[str, dict[str, tuple[int, ...]]] = {}
-    for buf, kinds in groups.items():
-        layouts[buf] = {
-            f"{kind}/{name}": shape
-            for kind in kinds
-            if kind in specs
-            for name, shape in specs[kind].param_shapes(sizes[kind]).items()
-        }
-    return layouts
+    return stack_layouts(BUFFER_GROUPS, network_stacks(dims, cfg))
 
 
 def init_networks(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> dict[str, FlatParams]:
@@ -185,15 +243,7 @@ def init_networks(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> dic
     Draw order: policy, q_xi (if present), q (all 2N), v; then ``V_bar <- V``
     (notes Sec. 0, "psi_bar <- psi at init").
     """
-    specs, sizes = network_specs(dims, cfg), _stack_sizes(dims)
-    arrays = {}
-    for kind in ("policy", "qxi", "q", "v"):
-        if kind in specs:
-            params = mlp_init(rng, specs[kind], sizes[kind], np.dtype(cfg.dtype))
-            arrays.update({f"{kind}/{k}": v for k, v in params.items()})
-    layouts = buffer_layouts(dims, cfg)
-    out = {buf: FlatParams.from_arrays({k: arrays[k] for k in lay}) for buf, lay in layouts.items()}
-    return out
+    return init_buffers(rng, BUFFER_GROUPS, network_stacks(dims, cfg), cfg.dtype)
 
 
 def agent_slice(params: Mapping[str, np.ndarray], sl: slice) -> dict[str, np.ndarray]:

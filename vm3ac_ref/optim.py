@@ -82,12 +82,24 @@ def adam_step(
     if state.m.dtype != params.dtype or state.v.dtype != params.dtype:
         raise ValueError(f"adam_step: moments are {state.m.dtype}, params are {params.dtype}")
     t = state.t + 1
-    m = cfg.beta1 * state.m + (1.0 - cfg.beta1) * grads  # (P,)
-    v = cfg.beta2 * state.v + (1.0 - cfg.beta2) * grads * grads  # (P,)
-    m_hat = m / (1.0 - cfg.beta1**t)
-    v_hat = v / (1.0 - cfg.beta2**t)
-    new = params - cfg.lr * m_hat / (np.sqrt(v_hat) + cfg.eps)  # (P,)
-    return new.astype(params.dtype, copy=False), AdamState(m, v, t)
+    # The operations of the formula above in its order (so bitwise the same
+    # numbers), written into four new arrays instead of fourteen temporaries
+    # (D-150): fresh large arrays are the cost here, not the arithmetic.
+    scratch = np.multiply(state.m, cfg.beta1)  # (P,) beta1 m, later the step
+    m = np.multiply(grads, 1.0 - cfg.beta1)  # (P,)
+    m += scratch
+    v = np.multiply(grads, 1.0 - cfg.beta2)  # (P,)
+    v *= grads
+    np.multiply(state.v, cfg.beta2, out=scratch)
+    v += scratch
+    step = np.divide(m, 1.0 - cfg.beta1**t, out=scratch)  # m_hat
+    denom = np.divide(v, 1.0 - cfg.beta2**t)  # (P,) v_hat
+    np.sqrt(denom, out=denom)
+    denom += cfg.eps
+    step *= cfg.lr
+    step /= denom
+    new = np.subtract(params, step, out=denom)  # (P,)
+    return new, AdamState(m, v, t)
 
 
 def polyak_update(target: np.ndarray, source: np.ndarray, tau: float) -> np.ndarray:
@@ -103,4 +115,6 @@ def polyak_update(target: np.ndarray, source: np.ndarray, tau: float) -> np.ndar
             f"polyak_update: target {target.shape} {target.dtype} and source "
             f"{source.shape} {source.dtype} must match"
         )
-    return (tau * source + (1.0 - tau) * target).astype(target.dtype, copy=False)
+    new = np.multiply(source, tau)  # (P,) tau * source + (1 - tau) * target, one new array
+    new += np.multiply(target, 1.0 - tau)
+    return new

@@ -41,7 +41,10 @@ checkpoint written before it is left as it was.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import os
+import platform
 import sys
 import time
 from collections.abc import Callable
@@ -90,6 +93,11 @@ EVALS = "evals.csv"
 CHECKPOINT_FORMAT = 2
 # Minimum seconds between two progress lines on stderr.
 PROGRESS_INTERVAL = 5.0
+# D-152: opt-in allocator tuning; glibc's mallopt options (malloc.h) and values.
+TUNE_MALLOC_ENV = "VM3AC_TUNE_MALLOC"
+M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3
+MALLOC_KEEP = 2**30  # bytes: no trimming, no mmap below 1 GiB (a step's arrays are a few MiB)
+MALLOC_TOP_PAD = 2**26  # bytes grown at once when the heap must grow
 
 EnvFactory = Callable[[RunConfig], object]
 
@@ -288,11 +296,16 @@ def end_episode(run: Run) -> None:
     run.episode = None
 
 
+def updates_due(run: Run) -> bool:
+    """Whether a block of gradient steps follows the environment step just taken (D-64)."""
+    t = run.config.train
+    return run.step >= max(t.warmup_steps, 1) and run.step % t.update_every == 0
+
+
 def advance(run: Run, env) -> None:
     """One environment step and what follows it: updates, episode end (Algorithm 1, D-64)."""
     done = env_step(run, env)
-    t = run.config.train
-    if run.step >= max(t.warmup_steps, 1) and run.step % t.update_every == 0:  # D-64
+    if updates_due(run):
         update_block(run)
     if done:
         end_episode(run)
@@ -519,6 +532,58 @@ def write_config(run: Run, out: Path) -> None:
     write_json(out / CONFIG, doc)
 
 
+def thread_limits(config: RunConfig) -> threadpool_limits:
+    """Every native thread pool limited to ``blas_threads`` while training or evaluating (D-153).
+
+    BLAS and any OpenMP runtime loaded in the process (e.g. by PyTorch) alike.
+    """
+    return threadpool_limits(limits=config.train.blas_threads)
+
+
+def tune_allocator() -> bool:
+    """glibc only: keep freed memory in the process instead of returning it to the OS (D-152).
+
+    ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` of 1 GiB and ``M_TOP_PAD`` of
+    64 MiB, so the update step's fresh arrays come from pages already mapped
+    (no page faults).  Numbers are unchanged; only speed and the resident
+    memory (up to the peak of the step's temporaries) change.  Returns
+    whether the settings were applied: False where the C library is not
+    glibc (a no-op there).
+    """
+    if platform.libc_ver()[0] != "glibc":
+        return False
+    mallopt = ctypes.CDLL(None).mallopt  # the process's glibc
+    settings = ((M_TRIM_THRESHOLD, MALLOC_KEEP), (M_TOP_PAD, MALLOC_TOP_PAD))
+    settings += ((M_MMAP_THRESHOLD, MALLOC_KEEP),)
+    return all(mallopt(option, value) == 1 for option, value in settings)
+
+
+def tune_allocator_if_asked() -> bool:
+    """:func:`tune_allocator` iff the environment variable ``VM3AC_TUNE_MALLOC`` is "1" (D-152)."""
+    return os.environ.get(TUNE_MALLOC_ENV) == "1" and tune_allocator()
+
+
+def _session(config: RunConfig, factory, out: Path, progress: bool, start) -> Run:
+    """One training session of :func:`train` or :func:`resume`, to ``total_steps``.
+
+    Under the allocator setting (D-152) and thread limits (D-153): builds the
+    training and evaluation environments, ``start(env)`` gives the run,
+    ``config.json`` is (re)written, :func:`run_loop` runs, and both
+    environments are closed whatever happens.
+    """
+    tune_allocator_if_asked()
+    with thread_limits(config):
+        env, eval_env = factory(config), factory(config)
+        try:
+            run = start(env)
+            out.mkdir(parents=True, exist_ok=True)
+            write_config(run, out)
+            return run_loop(run, env, eval_env, out, progress)
+        finally:
+            env.close()
+            eval_env.close()
+
+
 def train(
     config: RunConfig,
     out_dir,
@@ -542,16 +607,7 @@ def train(
         if (out / name).exists():
             raise ValueError(f"out_dir: {out / name} exists; resume the run or choose another")
     factory = env_factory or default_env_factory
-    with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):
-        env, eval_env = factory(config), factory(config)
-        try:
-            run = new_run(config, env_dims(env))
-            out.mkdir(parents=True, exist_ok=True)
-            write_config(run, out)
-            return run_loop(run, env, eval_env, out, progress)
-        finally:
-            env.close()
-            eval_env.close()
+    return _session(config, factory, out, progress, lambda env: new_run(config, env_dims(env)))
 
 
 def with_total_steps(config: RunConfig, total_steps: int | None) -> RunConfig:
@@ -589,15 +645,9 @@ def resume(
     arrays, saved = read_checkpoint(out)
     config = with_total_steps(saved, total_steps)
     factory = env_factory or default_env_factory
-    with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):
-        env, eval_env = factory(config), factory(config)
-        try:
-            run = run_from_arrays(arrays, config, env)
-            write_config(run, out)
-            return run_loop(run, env, eval_env, out, progress)
-        finally:
-            env.close()
-            eval_env.close()
+    return _session(
+        config, factory, out, progress, lambda env: run_from_arrays(arrays, config, env)
+    )
 
 
 # ----------------------------------------------------------- saved policies
@@ -641,7 +691,7 @@ def evaluate_saved(
     if phase is None:
         phase = max(saved.n_evals - 1, 0)
     factory = env_factory or default_env_factory
-    with threadpool_limits(limits=saved.config.train.blas_threads, user_api="blas"):
+    with thread_limits(saved.config):
         env = factory(saved.config)
         try:
             if env_dims(env) != saved.dims:

@@ -17,11 +17,21 @@ function of ``(state, batch, noise)``.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
-from vm3ac_ref._checks import check_float_array, check_shape
+from vm3ac_ref._state import (
+    TrainState,
+    adam_steps,
+    check_gradients,
+    check_noise_request,
+    flatten_grads,
+    initial_state,
+    polyak_into_target,
+    raise_if_nonfinite,
+    state_from_layouts,
+    state_to_arrays,
+)
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import actor_loss, critic_loss, critic_target, value_loss, value_target
@@ -30,6 +40,7 @@ from vm3ac_ref.networks import (
     Dims,
     Noise,
     buffer_layouts,
+    check_act_inputs,
     check_batch,
     check_noise,
     init_networks,
@@ -41,7 +52,6 @@ from vm3ac_ref.networks import (
     stack_input,
     v_input,
 )
-from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_step, polyak_update
 
 __all__ = [
     "Batch",
@@ -62,33 +72,9 @@ __all__ = [
 OPTIMIZERS = ("actor", "critic")
 
 
-@dataclass(frozen=True)
-class TrainState:
-    """Everything an update step reads and writes.
-
-    Attributes
-    ----------
-    params : dict[str, FlatParams]
-        ``"actor"`` (``policy/*``, ``qxi/*``) and ``"critic"`` (``q/*``, ``v/*``).
-    target : FlatParams
-        The target value nets ``V_bar`` (``v/*``).
-    adam : dict[str, AdamState]
-        One Adam state per key of ``params``.
-    n_updates : int
-        Gradient steps taken.
-    """
-
-    params: dict[str, FlatParams]
-    target: FlatParams
-    adam: dict[str, AdamState]
-    n_updates: int
-
-
 def init_state(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> TrainState:
     """Initial networks (D-03, D-66), ``V_bar = V``, zero Adam moments."""
-    bufs = init_networks(rng, dims, cfg)
-    params = {k: bufs[k] for k in OPTIMIZERS}
-    return TrainState(params, bufs["target"], {k: adam_init(params[k].flat) for k in params}, 0)
+    return initial_state(init_networks(rng, dims, cfg), OPTIMIZERS)
 
 
 def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: VM3ACConfig) -> Noise:
@@ -97,11 +83,7 @@ def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: VM3
     Drawn in this order as float64 standard normals and stored in
     ``cfg.dtype``; ``z_extra (L-1, B, Z)`` is empty unless ``nce`` (D-62).
     """
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected numpy.random.Generator, got {type(rng).__name__}")
-    if int(batch_size) < 1:
-        raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
-    B, Z, dt = int(batch_size), cfg.latent_dim, np.dtype(cfg.dtype)
+    B, Z, dt = check_noise_request(rng, batch_size), cfg.latent_dim, np.dtype(cfg.dtype)
     z = rng.standard_normal((B, Z)).astype(dt)  # (B, Z)
     eps = rng.standard_normal((dims.n_agents, B, dims.act_dim)).astype(dt)  # (N, B, A)
     z_extra = rng.standard_normal((n_latents(cfg) - 1, B, Z)).astype(dt)  # (L-1, B, Z)
@@ -109,33 +91,6 @@ def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: VM3
 
 
 # --------------------------------------------------------------- gradients
-def _flatten(layout: FlatParams, grads: Mapping[str, np.ndarray]) -> FlatParams:
-    """Gradients ``{name: array}`` covering every tensor of ``layout`` as one flat buffer."""
-    if set(grads) != set(layout.names()):
-        raise ValueError(f"gradients {sorted(grads)} do not cover the buffer {layout.names()}")
-    flat = np.concatenate([grads[k].ravel() for k in layout.names()])  # (P,)
-    return layout.with_flat(flat)
-
-
-def _raise_if_nonfinite(name: str, values: np.ndarray) -> None:
-    """FloatingPointError naming ``name`` and the first agent (last axis) that is not finite."""
-    bad = ~np.isfinite(values)
-    if np.any(bad):
-        agent = int(np.argwhere(bad)[0][-1])
-        raise FloatingPointError(f"{name} is not finite for agent {agent}: {values}")
-
-
-def _check_gradients(buf: str, grads: FlatParams, n_agents: int) -> None:
-    """FloatingPointError naming the tensor and agent of a non-finite gradient."""
-    if np.all(np.isfinite(grads.flat)):
-        return
-    for name in grads.names():
-        g = grads[name]
-        if not np.all(np.isfinite(g)):
-            agent = int(np.argwhere(~np.isfinite(g))[0][0]) % n_agents  # twin q: (k-1) N + i
-            raise FloatingPointError(f"gradient {buf}/{name} is not finite for agent {agent}")
-
-
 def check_state(state: TrainState, dims: Dims, cfg: VM3ACConfig) -> None:
     """ValueError unless every buffer has the layout of ``(dims, cfg)`` and dtype ``cfg.dtype``."""
     layouts = buffer_layouts(dims, cfg)
@@ -177,11 +132,11 @@ def compute_gradients(
         loss_q, g_q = critic_loss(critic.group("q"), q_in, q_hat)
     losses = {"loss_actor": loss_pi, "loss_v": loss_v, "loss_q": loss_q}
     for name, value in losses.items():
-        _raise_if_nonfinite(name, value)
+        raise_if_nonfinite(name, value)
     g_critic = {f"q/{k}": v for k, v in g_q.items()} | {f"v/{k}": v for k, v in g_v.items()}
-    grads = {"actor": _flatten(actor, g_actor), "critic": _flatten(critic, g_critic)}
+    grads = {"actor": flatten_grads(actor, g_actor), "critic": flatten_grads(critic, g_critic)}
     for buf, g in grads.items():
-        _check_gradients(buf, g, N)
+        check_gradients(buf, g, N)
     losses.update(log_pi=aux.log_pi, mi=aux.mi, v_hat=v_hat, q_hat=q_hat)
     return grads, losses
 
@@ -191,8 +146,7 @@ def polyak_targets(state: TrainState, cfg: VM3ACConfig) -> TrainState:
     """``psi_bar <- tau psi + (1 - tau) psi_bar``, every agent (notes 1.4 item 8); a new state."""
     critic = state.params["critic"]
     v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, same layout as the target
-    new_target = state.target.with_flat(polyak_update(state.target.flat, v_now, cfg.tau))
-    return TrainState(state.params, new_target, state.adam, state.n_updates)
+    return polyak_into_target(state, v_now, cfg.tau)
 
 
 def update_step(
@@ -207,12 +161,7 @@ def update_step(
     ``log_q`` (``mean M^i``), ``v_hat``, ``q_hat``.
     """
     grads, losses = compute_gradients(state, batch, noise, cfg, dims)  # validates the inputs
-    adam_cfg = AdamConfig(lr=cfg.lr)
-    params, adam = {}, {}
-    for k in OPTIMIZERS:  # the two optimizers, not agents
-        new_flat, adam[k] = adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
-        params[k] = state.params[k].with_flat(new_flat)
-    new = TrainState(params, state.target, adam, state.n_updates + 1)
+    new = adam_steps(state, grads, OPTIMIZERS, cfg.lr)
     if cfg.target_update == "per_step":
         new = polyak_targets(new, cfg)
     info = {k: float(np.mean(losses[k])) for k in ("loss_v", "loss_q", "loss_actor")}
@@ -238,54 +187,12 @@ def policy_act(
     returns ``tanh(m_k)``.  Shapes: ``obs (N, B, O)``, ``eps (N, B, A)`` ->
     ``(N, B, A)`` in (-1, 1).
     """
-    N, O, A, Z = dims.n_agents, dims.obs_dim, dims.act_dim, cfg.latent_dim
-    check_float_array(obs, "obs", ndim=3, dtype=cfg.dtype)
-    check_shape(obs, "obs", (N, None, O), "NBO")
-    B = obs.shape[1]
-    check_float_array(z, "z", dtype=cfg.dtype)
-    check_shape(z, "z", (B, Z) if z.ndim == 2 else (N, B, Z), "BZ" if z.ndim == 2 else "NBZ")
-    check_float_array(eps, "eps", dtype=cfg.dtype)
-    check_shape(eps, "eps", (N, B, A), "NBA")
+    check_act_inputs(obs, z, eps, dims, cfg.latent_dim, cfg.dtype)
     mu, log_std, _ = policy_forward(actor.group("policy"), policy_input(obs, z), cfg)
     return np.tanh(mu if mean else mu + np.exp(log_std) * eps)  # (N, B, A)
 
 
 # ------------------------------------------------------------- checkpoints
-def state_to_arrays(state: TrainState) -> dict[str, np.ndarray]:
-    """Flat vectors, Adam moments and counters: everything needed to resume exactly (copies)."""
-    out = {f"params/{k}": p.flat.copy() for k, p in state.params.items()}
-    out["target"] = state.target.flat.copy()
-    for k, a in state.adam.items():
-        out[f"adam/{k}/m"], out[f"adam/{k}/v"] = a.m.copy(), a.v.copy()
-        out[f"adam/{k}/t"] = np.array(a.t, dtype=np.int64)
-    out["n_updates"] = np.array(state.n_updates, dtype=np.int64)
-    return out
-
-
-def _read_vector(arrays: Mapping[str, np.ndarray], key: str, layout, dtype) -> np.ndarray:
-    """A copy of ``arrays[key]``, checked to be a ``dtype`` vector of ``layout``'s total size."""
-    if key not in arrays:
-        raise ValueError(f"state_from_arrays: missing array {key!r}")
-    vec = np.asarray(arrays[key])
-    expected = (sum(int(np.prod(s)) for s in layout.values()),)
-    if vec.shape != expected or vec.dtype != np.dtype(dtype):
-        raise ValueError(
-            f"state_from_arrays: {key} expected {np.dtype(dtype)} {expected}, "
-            f"got {vec.dtype} {vec.shape}"
-        )
-    return vec.copy()
-
-
 def state_from_arrays(arrays: Mapping[str, np.ndarray], dims: Dims, cfg: VM3ACConfig) -> TrainState:
     """Inverse of :func:`state_to_arrays`, validated against the layout of ``(dims, cfg)``."""
-    lay, dt = buffer_layouts(dims, cfg), cfg.dtype
-    params = {
-        k: FlatParams(lay[k], _read_vector(arrays, f"params/{k}", lay[k], dt)) for k in OPTIMIZERS
-    }
-    target = FlatParams(lay["target"], _read_vector(arrays, "target", lay["target"], dt))
-    adam = {}
-    for k in OPTIMIZERS:
-        m = _read_vector(arrays, f"adam/{k}/m", lay[k], dt)
-        v = _read_vector(arrays, f"adam/{k}/v", lay[k], dt)
-        adam[k] = AdamState(m, v, int(arrays[f"adam/{k}/t"]))
-    return TrainState(params, target, adam, int(arrays["n_updates"]))
+    return state_from_layouts(arrays, buffer_layouts(dims, cfg), OPTIMIZERS, cfg.dtype)

@@ -184,6 +184,8 @@ class NavigationEnv(ParticleParallelEnv):
             physics=ParticlePhysics() if physics is None else physics,
             render_mode=render_mode,
         )
+        dist = self._world.dist  # (N + L, N)  dist[m, i] = |e_m - p_i|
+        self._dist_agents, self._dist_landmarks = dist[:n_agents], dist[n_agents:].T  # (N, N), (N, L)
 
     def set_state(self, pos: np.ndarray, vel: np.ndarray, landmarks: np.ndarray) -> None:
         """Place the world by hand: agent positions (N, 2), velocities (N, 2), landmarks (L, 2)."""
@@ -196,10 +198,9 @@ class NavigationEnv(ParticleParallelEnv):
         self._set_world(draws[:n], np.zeros((n, 2)), draws[n:])
 
     def _score(self) -> tuple[np.ndarray, list[dict]]:
-        n = self._n
         rewards, occupied, collisions = navigation_rewards(
-            self._dist[:, :n],
-            self._dist[:, n:],
+            self._dist_agents,
+            self._dist_landmarks,
             self.agent_size,
             self.occupy_radius,
             self.collision_penalty,
@@ -209,11 +210,12 @@ class NavigationEnv(ParticleParallelEnv):
         n_occupied = np.count_nonzero(occupied)
         return rewards, [{"collisions": c, "occupied": n_occupied} for c in collisions.tolist()]
 
-    def _observations(self) -> np.ndarray:
-        n = self._n
+    def _observation_index(self, layout: dict[str, np.ndarray]) -> np.ndarray:
+        n, delta = self._n, layout["delta"]  # delta[m, i] = e_m - p_i
+        to_agents, to_landmarks = delta[:n].transpose(1, 0, 2), delta[n:].transpose(1, 0, 2)
         return navigation_observations(
-            self._pos, self._vel, self._delta[:, :n], self._delta[:, n:], self._others
-        )
+            layout["pos"], layout["vel"], to_agents, to_landmarks, self._others
+        )  # (N, O)
 
     def state(self) -> np.ndarray:
         """Global state ``[p (N*2), v (N*2), q (L*2)]``, shape (4N + 2L,) (D-47)."""

@@ -4,13 +4,17 @@ Cooperative navigation and predator-prey differ only in what they spawn, how
 they score a step and what each agent sees; the world (N movable agents and
 K fixed entities: landmarks or preys), the physics step, the dictionaries of
 the PettingZoo API, the time limit, seeding and action checking live here
-once.  A subclass implements ``_spawn``, ``_score``, ``_observations`` and
-``state``, all on arrays with agents as the first axis.
+once.  A subclass implements ``_spawn``, ``_score``, ``_observation_index``
+and ``state``, all on arrays with agents as the first axis.
 
-After every change of the positions the pairwise geometry of agents to
-[agents, entities] is measured once (``self._delta``, ``self._dist``); the
-reward and the observation of that step and the contact forces of the next
-step all read it.
+The world is a :class:`~vm3ac_ref.envs.physics.ParticleWorld` stepped in
+place: after every change of the positions it measures the geometry of
+[agents, fixed entities] seen from every agent once; the reward and the
+observation of that step and the contact forces of the next step all read it.
+An observation is one gather from the world's buffer, whose index the
+subclass obtains by applying its observation function to the buffer's own
+positions (the function only rearranges entries, so the gather returns what
+the function would, D-160).
 
 Conventions (documented in docs/decisions.md):
 
@@ -32,13 +36,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from vm3ac_ref._checks import check_float_array
-from vm3ac_ref.envs.physics import (
-    ParticlePhysics,
-    check_actions,
-    contact_pairs,
-    pairwise,
-    particle_step,
-)
+from vm3ac_ref.envs.physics import ParticlePhysics, ParticleWorld, check_actions
 
 #: Dimension of the physical action (a 2-D force) of every particle agent.
 FORCE_DIM = 2
@@ -66,6 +64,11 @@ class ParticleParallelEnv(ParallelEnv, ABC):
     physics : ParticlePhysics
     render_mode : None
         Rendering is not implemented; anything but None is refused.
+    n_extra : int
+        E, values of the subclass's own kept in the world buffer (``self._world.extra``).
+
+    Attributes ``_pos``, ``_vel`` (N, 2) and ``_fixed`` (K, 2) are views of the
+    world buffer: they always show the current world.
     """
 
     def __init__(
@@ -79,6 +82,7 @@ class ParticleParallelEnv(ParallelEnv, ABC):
         fixed: np.ndarray,
         physics: ParticlePhysics,
         render_mode: str | None = None,
+        n_extra: int = 0,
     ) -> None:
         if not (isinstance(max_cycles, int | np.integer) and max_cycles >= 1):
             raise ValueError(f"max_cycles: expected an integer >= 1, got {max_cycles!r}")
@@ -99,26 +103,21 @@ class ParticleParallelEnv(ParallelEnv, ABC):
         self._rng = np.random.default_rng()  # D-59: replaced by reset(seed=...)
         self._t = 0
         self._n = len(self.possible_agents)
-        self._dist_min = sizes[:, None] + sizes[None, :]  # (N, N)
-        self._pairs = contact_pairs(collide)  # (N, N)
+        self._world = ParticleWorld(sizes, collide, len(fixed), physics, n_extra)
+        self._pos, self._vel, self._fixed = self._world.pos, self._world.vel, self._world.fixed
+        index = self._observation_index(self._world.layout())  # (N, O), positions in the buffer
+        self._obs_index = index.astype(np.intp)  # (N, O)
         zeros = np.zeros((self._n, 2))  # (N, 2)
         self._set_world(zeros, zeros, fixed)
 
     def _set_world(self, pos: np.ndarray, vel: np.ndarray, fixed: np.ndarray) -> None:
         """Place agents (positions, velocities (N, 2)) and fixed entities (K, 2); measure."""
-        expected = {"pos": (self._n, 2), "vel": (self._n, 2), "fixed": (len(fixed), 2)}
+        expected = {"pos": (self._n, 2), "vel": (self._n, 2), "fixed": self._fixed.shape}
         for name, x in (("pos", pos), ("vel", vel), ("fixed", fixed)):
             check_float_array(x, name, ndim=2)
             if x.shape != expected[name]:
                 raise ValueError(f"{name}: expected shape {expected[name]}, got {x.shape}")
-        self._pos, self._vel, self._fixed = pos.copy(), vel.copy(), fixed.copy()
-        self._everything = np.concatenate([self._pos, self._fixed])  # (N + K, 2)
-        self._measure()
-
-    def _measure(self) -> None:
-        """Geometry of agents to [agents, fixed]: offsets (N, N+K, 2), distances (N, N+K)."""
-        self._everything[: self._n] = self._pos
-        self._delta, self._dist = pairwise(self._pos, self._everything)  # (N, N+K, 2), (N, N+K)
+        self._world.place(pos, vel, fixed)
 
     def observation_space(self, agent: str) -> spaces.Box:
         """Box(-inf, inf, (O,)), the same object on every call."""
@@ -150,19 +149,13 @@ class ParticleParallelEnv(ParallelEnv, ABC):
         ValueError
             On a missing agent, a wrong shape or a NaN/inf action (D-41).
         """
-        if not self.agents:
+        agents = self.agents
+        if not agents:
             raise RuntimeError(f"{self}: step() after the episode ended; call reset() first")
-        u = check_actions(actions, self.agents, FORCE_DIM)  # (N, 2), clipped  D-41
-        n = self._n
-        geometry = (self._delta[:, :n], self._dist[:, :n])  # (N, N, 2), (N, N)
-        self._pos, self._vel = particle_step(
-            self._pos, self._vel, u, geometry, self._dist_min, self._pairs, self.physics
-        )
-        self._measure()
+        self._world.step(check_actions(actions, agents, FORCE_DIM))  # clipped (N, 2), D-41
         rewards, infos = self._score()  # (N,), list of N dicts
         self._t += 1
         truncated = self._t >= self.max_cycles  # D-52
-        agents = self.agents
         obs = self._observations()  # (N, O)
         if truncated:
             self.agents = []
@@ -174,6 +167,10 @@ class ParticleParallelEnv(ParallelEnv, ABC):
             dict(zip(agents, infos, strict=True)),
         )
 
+    def _observations(self) -> np.ndarray:
+        """Every agent's observation of the current world, a fresh array of shape (N, O)."""
+        return self._world.flat[self._obs_index]  # (N, O)
+
     @abstractmethod
     def _spawn(self, rng: np.random.Generator) -> None:
         """Draw the initial positions of an episode from ``rng``."""
@@ -183,8 +180,8 @@ class ParticleParallelEnv(ParallelEnv, ABC):
         """Rewards (N,) and per-agent infos of the step that has just moved the world."""
 
     @abstractmethod
-    def _observations(self) -> np.ndarray:
-        """Every agent's observation of the current world, shape (N, O)."""
+    def _observation_index(self, layout: dict[str, np.ndarray]) -> np.ndarray:
+        """The observation function applied to ``ParticleWorld.layout()``: (N, O) positions."""
 
     @abstractmethod
     def state(self) -> np.ndarray:

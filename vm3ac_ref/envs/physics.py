@@ -27,10 +27,18 @@ One step (``World.step`` of MPE, no motor noise, no speed limit):
 with k = contact_margin and softplus(y) = log(1 + e^y) = logaddexp(0, y).
 The operations are written in the same order as mpe2's, so a trajectory agrees
 with mpe2's bit for bit (tests/test_envs_navigation.py asserts it).
+
+The functions below state one equation each on fresh arrays; they are the
+reference.  :class:`ParticleWorld` is what the environments step: the same
+operations in the same order on buffers allocated once, with the geometry of
+one step shared by the contacts of the next step, the rewards and the
+observations (D-160); tests/test_envs_physics.py checks it against
+:func:`particle_step` and :func:`pairwise` bit for bit.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -93,7 +101,8 @@ def pairwise(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     dist : ndarray, shape (N, M)
     """
     delta = b[None, :, :] - a[:, None, :]  # (N, M, 2)
-    return delta, np.sqrt(np.add.reduce(delta * delta, axis=2))  # (N, M, 2), (N, M)
+    square = delta * delta  # (N, M, 2)
+    return delta, np.sqrt(square[..., 0] + square[..., 1])  # (N, M, 2), (N, M)
 
 
 def contact_pairs(collide: np.ndarray) -> np.ndarray:
@@ -230,6 +239,172 @@ def particle_step(
     return integrate(pos, vel, net_forces(action, contacts, physics), physics)
 
 
+class ParticleWorld:
+    """N movable particles and K fixed entities, stepped in place (D-40, D-160).
+
+    What the environments step: :func:`particle_step`, then :func:`pairwise`
+    of the new positions, as the same floating-point operations in the same
+    order (hence the same bits), on buffers allocated once, each operation on
+    operands of one shape (NumPy's fastest path for tiny arrays; a gather
+    ``x[index]`` costs less than a broadcast).  One flat float64 buffer
+    ``flat`` holds, in this order, the views
+
+        ``pos`` (N, 2) | ``vel`` (N, 2) | ``accel`` (N, 2) | ``fixed`` (K, 2)
+        | ``delta`` (N + K, N, 2) | ``extra`` (E,)
+
+    where ``accel = F / mass`` and ``delta[m, i] = e_m - p_i`` is entity m seen
+    from particle i (the particles are entities 0..N-1, the fixed ones follow).
+    ``dist2[m, i, c] = |delta[m, i]|`` for both components c (``dist[m, i]``,
+    its first component, is the distance), so that the contact forces of each
+    component divide by an operand of their own shape.  The geometry measured
+    after a step serves that step's rewards and observations and the contact
+    forces of the next step.  An environment reads an observation as one gather
+    ``flat[index]`` (``layout()`` gives the position of every view entry) and
+    keeps values of its own in ``extra`` to gather them too.  The constants are
+    0-d arrays, which NumPy does not convert anew on every call as it does a
+    Python float.
+
+    Parameters
+    ----------
+    sizes : ndarray, shape (N,)
+        Radii of the particles.
+    collide : ndarray of bool, shape (N,)
+        Which particles take part in contacts; the fixed entities never do.
+    n_fixed : int
+        K.
+    physics : ParticlePhysics
+    n_extra : int
+        E, the length of ``extra``.
+    """
+
+    def __init__(
+        self,
+        sizes: np.ndarray,
+        collide: np.ndarray,
+        n_fixed: int,
+        physics: ParticlePhysics,
+        n_extra: int = 0,
+    ) -> None:
+        n = self.n = sizes.shape[0]
+        self.n_fixed, self.n_extra = n_fixed, n_extra
+        self.flat = np.zeros(6 * n + 2 * n_fixed + 2 * (n + n_fixed) * n + n_extra)  # (F,)
+        views = self.views(self.flat, n, n_fixed)
+        self.pos, self.vel, self.accel = views["pos"], views["vel"], views["accel"]  # (N, 2)
+        self.fixed, self.delta, self.extra = views["fixed"], views["delta"], views["extra"]
+        self._state, self._motion = views["state"], views["motion"]  # (2, N, 2) each
+        self._build_geometry()
+        self._build_contacts(sizes, collide, physics)
+
+    @staticmethod
+    def views(flat: np.ndarray, n: int, n_fixed: int) -> dict[str, np.ndarray]:
+        """The named views of ``flat`` (float buffer or index array), see the class docstring.
+
+        ``state`` = [pos; vel] and ``motion`` = [vel; accel], shape (2, N, 2) each,
+        overlap: they are what the integration multiplies and adds.
+        """
+        m = n + n_fixed
+        cuts = np.cumsum([6 * n, 2 * n_fixed, 2 * m * n])  # (3,)
+        kinematics, fixed, delta, extra = np.split(flat, cuts)
+        kinematics = kinematics.reshape(3, n, 2)  # (3, N, 2)  [pos; vel; accel]
+        return {
+            "pos": kinematics[0],
+            "vel": kinematics[1],
+            "accel": kinematics[2],
+            "state": kinematics[0:2],
+            "motion": kinematics[1:3],
+            "fixed": fixed.reshape(n_fixed, 2),
+            "delta": delta.reshape(m, n, 2),
+            "extra": extra,
+        }
+
+    def layout(self) -> dict[str, np.ndarray]:
+        """Position in ``flat`` of every entry of each view, as ``views`` of an index array."""
+        return self.views(np.arange(self.flat.size), self.n, self.n_fixed)
+
+    def _build_geometry(self) -> None:
+        """Gather indices of ``delta = flat[target] - flat[observer]`` and the geometry buffers."""
+        n, index = self.n, self.layout()
+        entities = np.concatenate([index["pos"], index["fixed"]])  # (N + K, 2)
+        self._target = np.repeat(entities[:, None, :], n, axis=1)  # (N + K, N, 2)  e_m
+        self._observer = np.repeat(index["pos"][None, :, :], n + self.n_fixed, axis=0)  # p_i
+        self._square = np.zeros(self.delta.shape)  # (N + K, N, 2)
+        self._square_flat = self._square.reshape(-1)  # (2(N + K)N,)
+        self._swap = np.arange(self._square.size).reshape(self._square.shape)[..., ::-1].ravel()
+        self.dist2 = np.zeros(self.delta.shape)  # (N + K, N, 2)
+        self._dist2_flat = self.dist2.reshape(-1)  # (2(N + K)N,)
+        self.dist = self.dist2[..., 0]  # (N + K, N)
+
+    def _build_contacts(
+        self, sizes: np.ndarray, collide: np.ndarray, physics: ParticlePhysics
+    ) -> None:
+        """Per-pair constants of the contact forces, the force terms and the 0-d constants."""
+        n = self.n
+        dist_min = sizes[:, None] + sizes[None, :]  # (N, N)  s_i + s_j
+        threshold = np.where(contact_pairs(collide), 0.0, np.inf)  # (N, N)  d > it: a contact
+        self._dist_min = np.repeat(dist_min[:, :, None], 2, axis=2)  # (N, N, 2)
+        self._threshold = np.repeat(threshold[:, :, None], 2, axis=2)  # (N, N, 2)
+        self._active = np.zeros((n, n, 2), dtype=bool)  # (N, N, 2)
+        self._terms = np.zeros((1 + n, n, 2))  # (1 + N, N, 2)  [sensitivity u; f_0.; f_1.; ...]
+        self._action_term, self._contacts = self._terms[0], self._terms[1:]  # (N, 2), (N, N, 2)
+        self._delta_particles, self._dist2_particles = self.delta[:n], self.dist2[:n]  # (N, N, 2)
+        self._keep = np.array([1.0, 1 - physics.damping])[:, None, None]  # (2, 1, 1)  [pos; vel]
+        self._c = {
+            "zero": np.array(0.0),
+            "k": np.array(physics.contact_margin),
+            "minus_force": np.array(-physics.contact_force),  # -c (p_j - p_i) = c (p_i - p_j)
+            "sensitivity": np.array(physics.sensitivity),
+            "dt": np.array(physics.dt),
+            "mass": np.array(physics.mass),
+        }
+
+    def place(self, pos: np.ndarray, vel: np.ndarray, fixed: np.ndarray) -> None:
+        """Copy positions, velocities (N, 2) and fixed positions (K, 2) in; measure."""
+        self.pos[...], self.vel[...], self.fixed[...] = pos, vel, fixed
+        self.measure()
+
+    def measure(self) -> None:
+        """``delta[m, i] = e_m - p_i``, ``dist2 = sqrt(dx^2 + dy^2)``, as :func:`pairwise`.
+
+        Both components of ``dist2`` hold ``sqrt(dx^2 + dy^2)``: the second adds the
+        same two squares the other way round, and one addition commutes exactly.
+        """
+        flat, square = self.flat, self._square_flat
+        np.subtract(flat[self._target], flat[self._observer], out=self.delta)  # (N + K, N, 2)
+        np.multiply(self.delta, self.delta, out=self._square)  # (N + K, N, 2)
+        np.add(square, square[self._swap], out=self._dist2_flat)  # dx^2 + dy^2 | dy^2 + dx^2
+        np.sqrt(self.dist2, out=self.dist2)  # (N + K, N, 2)
+
+    def net_forces(self, action: np.ndarray) -> np.ndarray:
+        """:func:`net_forces` of :func:`contact_forces` on the measured geometry, into ``accel``.
+
+        ``f_ji = (-c delta[j, i]) / d_ji * (k softplus((s_i + s_j - d_ji) / k))`` for
+        contacting pairs (``d_ji > 0``), 0 otherwise; ``-c delta[j, i] = c (p_i - p_j)``
+        exactly, so every operation sees the reference's numbers.  The terms are
+        summed in mpe2's order, ``sensitivity u_i`` first, then j = 0, 1, ...
+        Returns ``accel = F / mass``, shape (N, 2).
+        """
+        c, dist, contacts = self._c, self._dist2_particles, self._contacts  # contacts[j, i]: on i
+        penetration = np.logaddexp(c["zero"], (self._dist_min - dist) / c["k"]) * c["k"]
+        np.greater(dist, self._threshold, out=self._active)  # (N, N, 2)
+        contacts.fill(0.0)
+        np.divide(c["minus_force"] * self._delta_particles, dist, out=contacts, where=self._active)
+        np.multiply(contacts, penetration, out=contacts)  # (N, N, 2)
+        np.multiply(action, c["sensitivity"], out=self._action_term)
+        np.add.reduce(self._terms, axis=0, out=self.accel)  # (N, 2)  row by row, as net_forces
+        return np.divide(self.accel, c["mass"], out=self.accel)  # (N, 2)
+
+    def step(self, action: np.ndarray) -> None:
+        """One step with clipped forces ``action`` (N, 2), as :func:`integrate`; then measure.
+
+        ``[p'; v'] = [p; v] * [1; 1 - damping] + [v; F / mass] * dt`` (``p * 1`` is ``p``).
+        """
+        self.net_forces(action)
+        motion = self._motion * self._c["dt"]  # (2, N, 2)  [v dt; (F / mass) dt], old v
+        np.multiply(self._state, self._keep, out=self._state)  # (2, N, 2)
+        np.add(self._state, motion, out=self._state)  # (2, N, 2)  [p + v dt; v (1 - damping) + ...]
+        self.measure()
+
+
 def check_actions(actions: dict, agents: list[str], act_dim: int) -> np.ndarray:
     """Stack a ParallelEnv action dict into an (N, A) array, clip it to [-1, 1] (D-41).
 
@@ -238,7 +413,7 @@ def check_actions(actions: dict, agents: list[str], act_dim: int) -> np.ndarray:
     actions : dict
         Agent name -> action of shape (A,); exactly the live agents.
     agents : list of str
-        The live agents, in order.
+        The live agents, in order (no repeats).
     act_dim : int
         A.
 
@@ -251,14 +426,24 @@ def check_actions(actions: dict, agents: list[str], act_dim: int) -> np.ndarray:
     ValueError
         On a missing agent, an unknown agent, a wrong shape, or a NaN/inf entry.
     """
-    if actions.keys() != set(agents):
+    try:
+        rows = [actions[a] for a in agents]  # N entries
+    except KeyError:
+        rows = None
+    if rows is None or len(actions) != len(agents):  # agents are distinct: same keys
         raise ValueError(
             f"actions: expected one action for each live agent {agents}, got {list(actions)}"
         )
-    u = np.array([actions[a] for a in agents], dtype=np.float64)  # (N, A)
+    try:
+        u = np.array(rows, dtype=np.float64)  # (N, A)
+    except ValueError as err:  # rows of different lengths
+        raise ValueError(f"actions: expected shape (A={act_dim},) per agent ({err})") from None
     if u.shape != (len(agents), act_dim):
         raise ValueError(f"actions: expected shape (A={act_dim},) per agent, got {u.shape[1:]}")
-    if not np.isfinite(u).all():
+    # A NaN or an inf makes the sum non-finite; only then are the entries examined one by one
+    # (a sum that overflows on finite entries passes that examination).
+    if not math.isfinite(np.add.reduce(u, axis=None)) and not np.isfinite(u).all():
         bad = agents[int(np.argwhere(~np.isfinite(u))[0, 0])]
         raise ValueError(f"actions: expected finite values, got {actions[bad]} for {bad}")
-    return np.minimum(np.maximum(u, -1.0), 1.0)  # (N, A)  clip to [-1, 1], D-41
+    np.maximum(u, -1.0, out=u)  # clip to [-1, 1], D-41
+    return np.minimum(u, 1.0, out=u)  # (N, A)

@@ -181,8 +181,6 @@ class PredatorPreyEnv(ParticleParallelEnv):
         self.observe_velocity = bool(observe_velocity)
         self.preys = lattice_positions(lattice_side, lattice_spacing)  # (M, 2)
         self._others = other_indices(n_predators)  # (N, 1), (N, N - 1)
-        self._present = np.ones(n_preys, dtype=bool)  # (M,)
-        self._rounds = 0
         super().__init__(
             [f"predator_{i}" for i in range(n_predators)],
             2 * self.observe_velocity + 2 * (n_predators - 1) + 3 * n_preys,
@@ -193,7 +191,10 @@ class PredatorPreyEnv(ParticleParallelEnv):
             fixed=self.preys,
             physics=ParticlePhysics() if physics is None else physics,
             render_mode=render_mode,
+            n_extra=n_preys,  # the prey flags, D-51
         )
+        self._dist_preys = self._world.dist[n_predators:].T  # (N, M)  |y_m - p_i|
+        self._set_present(np.ones(n_preys, dtype=bool), 0)  # (M,); reset draws the episode
 
     def set_state(
         self, pos: np.ndarray, vel: np.ndarray, present: np.ndarray, rounds_done: int
@@ -205,7 +206,12 @@ class PredatorPreyEnv(ParticleParallelEnv):
                 f"present: expected bool of shape {(m,)}, got {present.dtype} {present.shape}"
             )
         self._set_world(pos, vel, self.preys)
-        self._present, self._rounds = present.copy(), int(rounds_done)
+        self._set_present(present.copy(), int(rounds_done))
+
+    def _set_present(self, present: np.ndarray, rounds_done: int) -> None:
+        """Keep the prey flags (M,) and the rounds done; copy the flags into the world buffer."""
+        self._present, self._rounds = present, rounds_done
+        self._world.extra[...] = present  # (M,)  1.0 / 0.0, gathered into the observations
 
     def _spawn(self, rng: np.random.Generator) -> None:
         n = self._n
@@ -213,29 +219,30 @@ class PredatorPreyEnv(ParticleParallelEnv):
         self.set_state(pos, np.zeros((n, 2)), np.ones(self.preys.shape[0], dtype=bool), 0)
 
     def _score(self) -> tuple[np.ndarray, list[dict]]:
-        n = self._n
         caught = captures(
-            self._dist[:, n:], self._present, self.capture_radius, self.capture_needed
+            self._dist_preys, self._present, self.capture_radius, self.capture_needed
         )  # (M,)
-        n_caught = int(caught.sum())
+        n_caught = np.count_nonzero(caught)
         team = capture_reward(n_caught, self._rounds, self.capture_reward)
-        self._present = self._present & ~caught  # (M,)
-        if not self._present.any():  # D-50: the round is complete, every prey respawns
-            self._present = np.ones_like(self._present)
-            self._rounds += 1
+        present = self._present & ~caught if n_caught else self._present  # (M,)
+        if not np.count_nonzero(present):  # D-50: the round is complete, every prey respawns
+            self._set_present(np.ones_like(present), self._rounds + 1)
+        elif n_caught:
+            self._set_present(present, self._rounds)
         info = {"captured": n_caught, "rounds_done": self._rounds}
-        return np.full(n, team), [dict(info) for _ in range(n)]
+        return np.full(self._n, team), [dict(info) for _ in range(self._n)]
 
-    def _observations(self) -> np.ndarray:
-        n = self._n
+    def _observation_index(self, layout: dict[str, np.ndarray]) -> np.ndarray:
+        n, delta = self._n, layout["delta"]  # delta[m, i] = e_m - p_i
+        to_predators, to_preys = delta[:n].transpose(1, 0, 2), delta[n:].transpose(1, 0, 2)
         return predator_prey_observations(
-            self._vel,
-            self._delta[:, :n],
-            self._delta[:, n:],
-            self._present,
+            layout["vel"],
+            to_predators,
+            to_preys,
+            layout["extra"],  # the prey flags' positions; the function only copies them
             self._others,
             self.observe_velocity,
-        )
+        )  # (N, O)
 
     def state(self) -> np.ndarray:
         """Global state ``[p (N*2), v (N*2), present (M), k]``, shape (4N + M + 1,) (D-47)."""
