@@ -190,6 +190,20 @@ def test_observation_layout_matches_a_loop():
         np.testing.assert_array_equal(got[i], want)
 
 
+def test_env_observations_are_the_observation_function_of_the_world():
+    # The env gathers its observations from the world buffer (D-160); recompute them from
+    # the positions with pairwise and navigation_observations.
+    n, n_land = 4, 2
+    env = NavigationEnv(n_agents=n, n_landmarks=n_land)
+    env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+    delta, _ = pairwise(env._pos, np.concatenate([env._pos, env._fixed]))
+    want = navigation_observations(env._pos, env._vel, delta[:, :n], delta[:, n:], other_indices(n))
+    np.testing.assert_array_equal(np.stack([obs[a] for a in env.possible_agents]), want)
+
+
 def test_state_is_positions_velocities_landmarks():
     env = NavigationEnv()
     env.reset(seed=2)

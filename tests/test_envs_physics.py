@@ -10,6 +10,7 @@ from scipy.spatial.distance import cdist
 
 from vm3ac_ref.envs.physics import (
     ParticlePhysics,
+    ParticleWorld,
     check_actions,
     contact_forces,
     contact_pairs,
@@ -79,6 +80,42 @@ def test_vectorized_step_equals_mpe_loop_bitwise(n, seed, spread):
     got_pos, got_vel = vector_step(pos, vel, action, sizes, collide)
     np.testing.assert_array_equal(got_pos, want_pos)
     np.testing.assert_array_equal(got_vel, want_vel)
+
+
+@settings(max_examples=30)
+@given(
+    n=st.integers(1, 5),
+    n_fixed=st.integers(0, 4),
+    seed=st.integers(0, 2**32 - 1),
+    spread=st.sampled_from([0.2, 0.5, 2.0]),
+    mass=st.sampled_from([1.0, 2.5]),
+    coincide=st.booleans(),
+)
+@example(n=4, n_fixed=2, seed=0, spread=0.2, mass=1.0, coincide=True)
+def test_particle_world_equals_the_reference_functions_bitwise(
+    n, n_fixed, seed, spread, mass, coincide
+):
+    # ParticleWorld (what the environments step) against particle_step and pairwise.
+    rng = np.random.default_rng(seed)
+    physics = ParticlePhysics(mass=mass)
+    pos, vel = rng.uniform(-spread, spread, (n, 2)), rng.normal(size=(n, 2))
+    if coincide and n >= 2:
+        pos[1], vel[1] = pos[0], vel[0]  # stays coincident: no force between them (D-40)
+    fixed, sizes = rng.uniform(-1, 1, (n_fixed, 2)), rng.uniform(0.05, 0.2, n)
+    collide = rng.random(n) < 0.8
+    world = ParticleWorld(sizes, collide, n_fixed, physics)
+    world.place(pos, vel, fixed)
+    dist_min, pairs = sizes[:, None] + sizes[None, :], contact_pairs(collide)
+    for _ in range(4):
+        action = rng.uniform(-1, 1, (n, 2))
+        pos, vel = particle_step(pos, vel, action, pairwise(pos, pos), dist_min, pairs, physics)
+        world.step(action)
+        np.testing.assert_array_equal(world.pos, pos)
+        np.testing.assert_array_equal(world.vel, vel)
+        delta, dist = pairwise(pos, np.concatenate([fixed, pos]))  # (N, K + N, 2): observer first
+        np.testing.assert_array_equal(world.delta, delta.transpose(1, 0, 2))
+        np.testing.assert_array_equal(world.dist, dist.T)
+    assert np.all(np.isfinite(world.vel))
 
 
 def test_contact_force_of_one_pair_matches_closed_form():

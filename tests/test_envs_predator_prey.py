@@ -166,6 +166,24 @@ def test_observation_layout_matches_a_loop(observe_velocity):
         np.testing.assert_array_equal(got[i], want)
 
 
+@pytest.mark.parametrize("observe_velocity", [True, False])
+def test_env_observations_are_the_observation_function_of_the_world(observe_velocity):
+    # The env gathers its observations, prey flags included, from the world buffer (D-160).
+    n = 3
+    env = PredatorPreyEnv(n_predators=n, capture_needed=2, observe_velocity=observe_velocity)
+    env.reset(seed=2)
+    rng = np.random.default_rng(2)
+    env.set_state(rng.uniform(-1, 1, (n, 2)), rng.normal(size=(n, 2)), rng.random(16) < 0.5, 1)
+    for _ in range(3):
+        obs, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+    delta, _ = pairwise(env._pos, np.concatenate([env._pos, env.preys]))
+    want = predator_prey_observations(
+        env._vel, delta[:, :n], delta[:, n:], env._present, other_indices(n), observe_velocity
+    )
+    np.testing.assert_array_equal(np.stack([obs[a] for a in env.possible_agents]), want)
+    assert 0 < env._present.sum() < 16  # the flags gathered are a mix of present and absent
+
+
 @pytest.mark.parametrize(("n", "dim"), [(2, 52), (3, 54), (4, 56)])
 def test_observation_size_is_fixed(n, dim):
     env = PredatorPreyEnv(n_predators=n, capture_needed=1)

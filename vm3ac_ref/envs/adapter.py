@@ -24,6 +24,7 @@ Contract (docs/decisions.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,6 +34,17 @@ from pettingzoo import ParallelEnv
 from vm3ac_ref._checks import check_float_array, check_shape
 
 CENTRALIZED_MODES = ("auto", "state", "obs")
+#: The policy's action bounds as 0-d arrays (NumPy converts a Python float anew on every call).
+_MINUS_ONE, _ONE = np.array(-1.0), np.array(1.0)
+
+
+def _all_finite(x: np.ndarray) -> bool:
+    """True when every entry of ``x`` is finite.
+
+    A NaN or an inf makes the sum non-finite, so one reduction screens the array;
+    only a non-finite sum (possibly an overflow of finite entries) is examined entrywise.
+    """
+    return math.isfinite(np.add.reduce(x, axis=None)) or bool(np.isfinite(x).all())
 
 
 @dataclass(frozen=True)
@@ -172,8 +184,8 @@ class ArrayEnv:
         obs_dict, rew_dict, terms, truncs, infos = self.env.step(act)
         obs = self._stack_obs(obs_dict)  # (N, O)
         rewards = np.array([rew_dict[a] for a in self.agents], dtype=np.float64)  # (N,)
-        terminated = any(bool(terms.get(a, False)) for a in self.agents)  # D-55
-        truncated = not terminated and any(bool(truncs.get(a, False)) for a in self.agents)
+        terminated = any(map(terms.get, self.agents))  # D-55; a missing agent counts as False
+        truncated = not terminated and any(map(truncs.get, self.agents))
         self._done = terminated or truncated
         self._t += 1
         info = {"agent_infos": infos, "terminations": terms, "truncations": truncs, "t": self._t}
@@ -186,7 +198,7 @@ class ArrayEnv:
     def _check_actions(self, actions: np.ndarray) -> None:
         """ValueError unless ``actions`` is a finite float ndarray of shape (N, A)."""
         ok = isinstance(actions, np.ndarray) and actions.dtype.kind == "f"
-        if not (ok and actions.shape == self._act_shape and np.isfinite(actions).all()):
+        if not (ok and actions.shape == self._act_shape and _all_finite(actions)):
             check_float_array(actions, "actions", ndim=2)  # raises with the reason
             check_shape(actions, "actions", self._act_shape, "NA")
 
@@ -196,7 +208,9 @@ class ArrayEnv:
         On Box(-1, 1) spaces the map is the identity and is skipped; elsewhere the
         final clip only removes a rounding excess of ``center + a * half`` over the bounds.
         """
-        a = np.minimum(np.maximum(actions.astype(np.float64), -1.0), 1.0)  # (N, A)
+        a = actions.astype(np.float64)  # (N, A), a copy
+        np.maximum(a, _MINUS_ONE, out=a)
+        np.minimum(a, _ONE, out=a)
         if self._unit_boxes:
             return a
         return np.minimum(np.maximum(self._center + a * self._half, self._low), self._high)
@@ -212,7 +226,7 @@ class ArrayEnv:
             missing = [a for a in self.agents if a not in obs_dict]
             raise ValueError(f"{self.env}: no observation for agents {missing}")
         obs = np.array([obs_dict[a] for a in self.agents], dtype=np.float64)  # (N, O)
-        if obs.shape != (self.n_agents, self.obs_dim) or not np.isfinite(obs).all():
+        if obs.shape != (self.n_agents, self.obs_dim) or not _all_finite(obs):
             check_shape(obs, "observations", (self.n_agents, self.obs_dim), "NO")
             check_float_array(obs, f"{self.env} observations")
         return obs
@@ -221,6 +235,6 @@ class ArrayEnv:
         if not self.use_state:
             return obs.reshape(-1)  # (N * O,)  D-57
         x = np.asarray(self.env.state(), dtype=np.float64).reshape(-1)  # (X,)
-        if not np.isfinite(x).all():
+        if not _all_finite(x):
             check_float_array(x, f"{self.env} state")
         return x

@@ -72,10 +72,10 @@ def navigation_rewards(
     nearest = np.minimum.reduce(dist_landmarks, axis=0)  # (L,)
     occupied = nearest < occupy_radius  # (L,)  D-43
     colliding = dist_agents < 2 * agent_size  # (N, N)  D-44; the diagonal (d = 0) counts too
-    collisions = np.add.reduce(colliding, axis=1) - 1  # (N,)  minus the agent itself
+    collisions = np.add.reduce(colliding, axis=1, initial=-1)  # (N,)  -1: the agent itself
     hits = collisions if per_partner else np.minimum(collisions, 1)  # (N,)
     all_occupied = np.count_nonzero(occupied) == occupied.size
-    shared = occupied_bonus * all_occupied - np.add.reduce(nearest)  # R1 + R3, D-45
+    shared = occupied_bonus * all_occupied - float(np.add.reduce(nearest))  # R1 + R3, D-45
     return shared - collision_penalty * hits, occupied, collisions  # (N,)
 
 
@@ -184,8 +184,9 @@ class NavigationEnv(ParticleParallelEnv):
             physics=ParticlePhysics() if physics is None else physics,
             render_mode=render_mode,
         )
-        dist = self._world.dist  # (N + L, N)  dist[m, i] = |e_m - p_i|
-        self._dist_agents, self._dist_landmarks = dist[:n_agents], dist[n_agents:].T  # (N, N), (N, L)
+        dist = self._world.dist  # (L + N, N)  dist[m, i] = |e_m - p_i|, landmarks first
+        self._dist_landmarks = dist[:n_landmarks].T  # (N, L)
+        self._dist_agents = dist[n_landmarks:]  # (N, N), symmetric
 
     def set_state(self, pos: np.ndarray, vel: np.ndarray, landmarks: np.ndarray) -> None:
         """Place the world by hand: agent positions (N, 2), velocities (N, 2), landmarks (L, 2)."""
@@ -211,8 +212,8 @@ class NavigationEnv(ParticleParallelEnv):
         return rewards, [{"collisions": c, "occupied": n_occupied} for c in collisions.tolist()]
 
     def _observation_index(self, layout: dict[str, np.ndarray]) -> np.ndarray:
-        n, delta = self._n, layout["delta"]  # delta[m, i] = e_m - p_i
-        to_agents, to_landmarks = delta[:n].transpose(1, 0, 2), delta[n:].transpose(1, 0, 2)
+        k, delta = self.n_landmarks, layout["delta"]  # delta[m, i] = e_m - p_i, landmarks first
+        to_landmarks, to_agents = delta[:k].transpose(1, 0, 2), delta[k:].transpose(1, 0, 2)
         return navigation_observations(
             layout["pos"], layout["vel"], to_agents, to_landmarks, self._others
         )  # (N, O)

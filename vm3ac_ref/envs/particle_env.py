@@ -9,7 +9,7 @@ and ``state``, all on arrays with agents as the first axis.
 
 The world is a :class:`~vm3ac_ref.envs.physics.ParticleWorld` stepped in
 place: after every change of the positions it measures the geometry of
-[agents, fixed entities] seen from every agent once; the reward and the
+[fixed entities, agents] seen from every agent once; the reward and the
 observation of that step and the contact forces of the next step all read it.
 An observation is one gather from the world's buffer, whose index the
 subclass obtains by applying its observation function to the buffer's own

@@ -43,6 +43,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: The action bounds as 0-d arrays (NumPy converts a Python float anew on every call).
+_MINUS_ONE, _ONE = np.array(-1.0), np.array(1.0)
+
 
 @dataclass(frozen=True)
 class ParticlePhysics:
@@ -244,25 +247,22 @@ class ParticleWorld:
 
     What the environments step: :func:`particle_step`, then :func:`pairwise`
     of the new positions, as the same floating-point operations in the same
-    order (hence the same bits), on buffers allocated once, each operation on
-    operands of one shape (NumPy's fastest path for tiny arrays; a gather
-    ``x[index]`` costs less than a broadcast).  One flat float64 buffer
-    ``flat`` holds, in this order, the views
+    order (hence the same bits), on buffers allocated once.  One flat float64
+    buffer ``flat`` holds, in this order, the views
 
-        ``pos`` (N, 2) | ``vel`` (N, 2) | ``accel`` (N, 2) | ``fixed`` (K, 2)
-        | ``delta`` (N + K, N, 2) | ``extra`` (E,)
+        ``fixed`` (K, 2) | ``pos`` (N, 2) | ``vel`` (N, 2) | ``accel`` (N, 2)
+        | ``delta`` (K + N, N, 2) | ``extra`` (E,)
 
-    where ``accel = F / mass`` and ``delta[m, i] = e_m - p_i`` is entity m seen
-    from particle i (the particles are entities 0..N-1, the fixed ones follow).
-    ``dist2[m, i, c] = |delta[m, i]|`` for both components c (``dist[m, i]``,
-    its first component, is the distance), so that the contact forces of each
-    component divide by an operand of their own shape.  The geometry measured
-    after a step serves that step's rewards and observations and the contact
-    forces of the next step.  An environment reads an observation as one gather
-    ``flat[index]`` (``layout()`` gives the position of every view entry) and
-    keeps values of its own in ``extra`` to gather them too.  The constants are
-    0-d arrays, which NumPy does not convert anew on every call as it does a
-    Python float.
+    so that ``everything`` = [fixed; pos], ``[pos; vel]`` and ``[vel; accel]``
+    (``accel = F / mass``) are contiguous blocks.  ``delta[m, i] = e_m - p_i``
+    is entity m of ``everything`` seen from particle i (the fixed entities
+    first, then the particles) and ``dist[m, i] = |delta[m, i]|``, in a buffer
+    of its own.  The geometry measured after a step serves that step's rewards
+    and observations and the contact forces of the next step.  An environment
+    reads an observation as one gather ``flat[index]`` (``layout()`` gives the
+    position of every view entry) and keeps values of its own in ``extra`` to
+    gather them too.  The constants are 0-d arrays, which NumPy does not
+    convert anew on every call as it does a Python float.
 
     Parameters
     ----------
@@ -287,11 +287,14 @@ class ParticleWorld:
     ) -> None:
         n = self.n = sizes.shape[0]
         self.n_fixed, self.n_extra = n_fixed, n_extra
-        self.flat = np.zeros(6 * n + 2 * n_fixed + 2 * (n + n_fixed) * n + n_extra)  # (F,)
+        size = 2 * n_fixed + 6 * n + 2 * (n_fixed + n) * n + n_extra
+        self.flat = np.zeros(size)  # (2K + 6N + 2(K + N)N + E,)
         views = self.views(self.flat, n, n_fixed)
         self.pos, self.vel, self.accel = views["pos"], views["vel"], views["accel"]  # (N, 2)
         self.fixed, self.delta, self.extra = views["fixed"], views["delta"], views["extra"]
         self._state, self._motion = views["state"], views["motion"]  # (2, N, 2) each
+        self._everything_m = views["everything"][:, None, :]  # (K + N, 1, 2)  e_m
+        self._pos_i = self.pos[None, :, :]  # (1, N, 2)  p_i
         self._build_geometry()
         self._build_contacts(sizes, collide, physics)
 
@@ -299,20 +302,23 @@ class ParticleWorld:
     def views(flat: np.ndarray, n: int, n_fixed: int) -> dict[str, np.ndarray]:
         """The named views of ``flat`` (float buffer or index array), see the class docstring.
 
-        ``state`` = [pos; vel] and ``motion`` = [vel; accel], shape (2, N, 2) each,
-        overlap: they are what the integration multiplies and adds.
+        ``everything`` = [fixed; pos] (K + N, 2), ``state`` = [pos; vel] and
+        ``motion`` = [vel; accel] (2, N, 2) overlap the others: they are what
+        the geometry subtracts from and the integration multiplies and adds.
         """
-        m = n + n_fixed
-        cuts = np.cumsum([6 * n, 2 * n_fixed, 2 * m * n])  # (3,)
-        kinematics, fixed, delta, extra = np.split(flat, cuts)
-        kinematics = kinematics.reshape(3, n, 2)  # (3, N, 2)  [pos; vel; accel]
+        m = n_fixed + n
+        cuts = np.cumsum([2 * m + 4 * n, 2 * m * n])  # (2,)
+        bodies, delta, extra = np.split(flat, cuts)
+        rows = bodies.reshape(m + 2 * n, 2)  # (K + 3N, 2)  [fixed; pos; vel; accel]
+        kinematics = rows[n_fixed:].reshape(3, n, 2)  # (3, N, 2)  [pos; vel; accel]
         return {
+            "fixed": rows[:n_fixed],
             "pos": kinematics[0],
             "vel": kinematics[1],
             "accel": kinematics[2],
+            "everything": rows[:m],
             "state": kinematics[0:2],
             "motion": kinematics[1:3],
-            "fixed": fixed.reshape(n_fixed, 2),
             "delta": delta.reshape(m, n, 2),
             "extra": extra,
         }
@@ -322,33 +328,32 @@ class ParticleWorld:
         return self.views(np.arange(self.flat.size), self.n, self.n_fixed)
 
     def _build_geometry(self) -> None:
-        """Gather indices of ``delta = flat[target] - flat[observer]`` and the geometry buffers."""
-        n, index = self.n, self.layout()
-        entities = np.concatenate([index["pos"], index["fixed"]])  # (N + K, 2)
-        self._target = np.repeat(entities[:, None, :], n, axis=1)  # (N + K, N, 2)  e_m
-        self._observer = np.repeat(index["pos"][None, :, :], n + self.n_fixed, axis=0)  # p_i
-        self._square = np.zeros(self.delta.shape)  # (N + K, N, 2)
-        self._square_flat = self._square.reshape(-1)  # (2(N + K)N,)
-        self._swap = np.arange(self._square.size).reshape(self._square.shape)[..., ::-1].ravel()
-        self.dist2 = np.zeros(self.delta.shape)  # (N + K, N, 2)
-        self._dist2_flat = self.dist2.reshape(-1)  # (2(N + K)N,)
-        self.dist = self.dist2[..., 0]  # (N + K, N)
+        """Buffers of the squares (K + N, N, 2) and of the distances (K + N, N)."""
+        self._square = np.zeros(self.delta.shape)  # (K + N, N, 2)
+        self._square_x, self._square_y = self._square[..., 0], self._square[..., 1]  # (K + N, N)
+        self.dist = np.zeros(self.delta.shape[:2])  # (K + N, N)
 
     def _build_contacts(
         self, sizes: np.ndarray, collide: np.ndarray, physics: ParticlePhysics
     ) -> None:
-        """Per-pair constants of the contact forces, the force terms and the 0-d constants."""
-        n = self.n
+        """Per-pair contact constants, the force terms, the integration factors, 0-d constants."""
+        n, k = self.n, self.n_fixed
         dist_min = sizes[:, None] + sizes[None, :]  # (N, N)  s_i + s_j
         threshold = np.where(contact_pairs(collide), 0.0, np.inf)  # (N, N)  d > it: a contact
-        self._dist_min = np.repeat(dist_min[:, :, None], 2, axis=2)  # (N, N, 2)
-        self._threshold = np.repeat(threshold[:, :, None], 2, axis=2)  # (N, N, 2)
-        self._active = np.zeros((n, n, 2), dtype=bool)  # (N, N, 2)
+        self._dist_min, self._threshold = dist_min, threshold
+        self._active, self._penetration = np.zeros((n, n), dtype=bool), np.zeros((n, n))
         self._terms = np.zeros((1 + n, n, 2))  # (1 + N, N, 2)  [sensitivity u; f_0.; f_1.; ...]
         self._action_term, self._contacts = self._terms[0], self._terms[1:]  # (N, 2), (N, N, 2)
-        self._delta_particles, self._dist2_particles = self.delta[:n], self.dist2[:n]  # (N, N, 2)
-        self._keep = np.array([1.0, 1 - physics.damping])[:, None, None]  # (2, 1, 1)  [pos; vel]
-        self._c = {
+        self._delta_particles = self.delta[k:]  # (N, N, 2)  delta[j, i] = p_j - p_i
+        self._dist_particles = self.dist[k:]  # (N, N)
+        # The same buffers with a trailing axis, broadcast over the two components.
+        self._dist_3 = self._dist_particles[:, :, None]  # (N, N, 1)
+        self._active_3 = self._active[:, :, None]  # (N, N, 1)
+        self._penetration_3 = self._penetration[:, :, None]  # (N, N, 1)
+        keep = np.array([1.0, 1 - physics.damping])[:, None, None]  # (2, 1, 1)  [pos; vel]
+        self._keep = np.repeat(np.repeat(keep, n, axis=1), 2, axis=2)  # (2, N, 2)
+        self._unit_mass = physics.mass == 1.0
+        self._constants = {
             "zero": np.array(0.0),
             "k": np.array(physics.contact_margin),
             "minus_force": np.array(-physics.contact_force),  # -c (p_j - p_i) = c (p_i - p_j)
@@ -363,16 +368,11 @@ class ParticleWorld:
         self.measure()
 
     def measure(self) -> None:
-        """``delta[m, i] = e_m - p_i``, ``dist2 = sqrt(dx^2 + dy^2)``, as :func:`pairwise`.
-
-        Both components of ``dist2`` hold ``sqrt(dx^2 + dy^2)``: the second adds the
-        same two squares the other way round, and one addition commutes exactly.
-        """
-        flat, square = self.flat, self._square_flat
-        np.subtract(flat[self._target], flat[self._observer], out=self.delta)  # (N + K, N, 2)
-        np.multiply(self.delta, self.delta, out=self._square)  # (N + K, N, 2)
-        np.add(square, square[self._swap], out=self._dist2_flat)  # dx^2 + dy^2 | dy^2 + dx^2
-        np.sqrt(self.dist2, out=self.dist2)  # (N + K, N, 2)
+        """``delta[m, i] = e_m - p_i`` and ``dist = sqrt(dx^2 + dy^2)``, as :func:`pairwise`."""
+        np.subtract(self._everything_m, self._pos_i, out=self.delta)  # (K + N, N, 2)
+        np.multiply(self.delta, self.delta, out=self._square)  # (K + N, N, 2)
+        np.add(self._square_x, self._square_y, out=self.dist)  # (K + N, N)
+        np.sqrt(self.dist, out=self.dist)  # (K + N, N)
 
     def net_forces(self, action: np.ndarray) -> np.ndarray:
         """:func:`net_forces` of :func:`contact_forces` on the measured geometry, into ``accel``.
@@ -383,14 +383,23 @@ class ParticleWorld:
         summed in mpe2's order, ``sensitivity u_i`` first, then j = 0, 1, ...
         Returns ``accel = F / mass``, shape (N, 2).
         """
-        c, dist, contacts = self._c, self._dist2_particles, self._contacts  # contacts[j, i]: on i
-        penetration = np.logaddexp(c["zero"], (self._dist_min - dist) / c["k"]) * c["k"]
-        np.greater(dist, self._threshold, out=self._active)  # (N, N, 2)
+        c, dist = self._constants, self._dist_particles  # (N, N)  dist[j, i]
+        contacts = self._contacts  # (N, N, 2)  contacts[j, i]: the force on i from j
+        softplus = np.logaddexp(c["zero"], (self._dist_min - dist) / c["k"])  # (N, N)
+        np.multiply(softplus, c["k"], out=self._penetration)  # (N, N)
+        np.greater(dist, self._threshold, out=self._active)  # (N, N)
         contacts.fill(0.0)
-        np.divide(c["minus_force"] * self._delta_particles, dist, out=contacts, where=self._active)
-        np.multiply(contacts, penetration, out=contacts)  # (N, N, 2)
+        np.divide(
+            c["minus_force"] * self._delta_particles,
+            self._dist_3,
+            out=contacts,
+            where=self._active_3,
+        )  # (N, N, 2)
+        np.multiply(contacts, self._penetration_3, out=contacts)  # (N, N, 2)
         np.multiply(action, c["sensitivity"], out=self._action_term)
         np.add.reduce(self._terms, axis=0, out=self.accel)  # (N, 2)  row by row, as net_forces
+        if self._unit_mass:  # F / 1 = F exactly: the division is skipped
+            return self.accel
         return np.divide(self.accel, c["mass"], out=self.accel)  # (N, 2)
 
     def step(self, action: np.ndarray) -> None:
@@ -399,7 +408,7 @@ class ParticleWorld:
         ``[p'; v'] = [p; v] * [1; 1 - damping] + [v; F / mass] * dt`` (``p * 1`` is ``p``).
         """
         self.net_forces(action)
-        motion = self._motion * self._c["dt"]  # (2, N, 2)  [v dt; (F / mass) dt], old v
+        motion = self._motion * self._constants["dt"]  # (2, N, 2)  [v dt; (F / mass) dt], old v
         np.multiply(self._state, self._keep, out=self._state)  # (2, N, 2)
         np.add(self._state, motion, out=self._state)  # (2, N, 2)  [p + v dt; v (1 - damping) + ...]
         self.measure()
@@ -445,5 +454,5 @@ def check_actions(actions: dict, agents: list[str], act_dim: int) -> np.ndarray:
     if not math.isfinite(np.add.reduce(u, axis=None)) and not np.isfinite(u).all():
         bad = agents[int(np.argwhere(~np.isfinite(u))[0, 0])]
         raise ValueError(f"actions: expected finite values, got {actions[bad]} for {bad}")
-    np.maximum(u, -1.0, out=u)  # clip to [-1, 1], D-41
-    return np.minimum(u, 1.0, out=u)  # (N, A)
+    np.maximum(u, _MINUS_ONE, out=u)  # clip to [-1, 1], D-41
+    return np.minimum(u, _ONE, out=u)  # (N, A)

@@ -66,7 +66,7 @@ def captures(
     ndarray of bool, shape (M,)
     """
     near = dist_preys < capture_radius  # (N, M)
-    return present & (near.sum(axis=0) >= needed)  # (M,)
+    return present & (np.add.reduce(near, axis=0) >= needed)  # (M,)
 
 
 def capture_reward(n_captured: int, rounds_done: int, base_reward: float) -> float:
@@ -193,7 +193,7 @@ class PredatorPreyEnv(ParticleParallelEnv):
             render_mode=render_mode,
             n_extra=n_preys,  # the prey flags, D-51
         )
-        self._dist_preys = self._world.dist[n_predators:].T  # (N, M)  |y_m - p_i|
+        self._dist_preys = self._world.dist[:n_preys].T  # (N, M)  |y_m - p_i|, preys first
         self._set_present(np.ones(n_preys, dtype=bool), 0)  # (M,); reset draws the episode
 
     def set_state(
@@ -222,7 +222,7 @@ class PredatorPreyEnv(ParticleParallelEnv):
         caught = captures(
             self._dist_preys, self._present, self.capture_radius, self.capture_needed
         )  # (M,)
-        n_caught = np.count_nonzero(caught)
+        n_caught = int(np.count_nonzero(caught))
         team = capture_reward(n_caught, self._rounds, self.capture_reward)
         present = self._present & ~caught if n_caught else self._present  # (M,)
         if not np.count_nonzero(present):  # D-50: the round is complete, every prey respawns
@@ -233,8 +233,8 @@ class PredatorPreyEnv(ParticleParallelEnv):
         return np.full(self._n, team), [dict(info) for _ in range(self._n)]
 
     def _observation_index(self, layout: dict[str, np.ndarray]) -> np.ndarray:
-        n, delta = self._n, layout["delta"]  # delta[m, i] = e_m - p_i
-        to_predators, to_preys = delta[:n].transpose(1, 0, 2), delta[n:].transpose(1, 0, 2)
+        m, delta = self.preys.shape[0], layout["delta"]  # delta[m, i] = e_m - p_i, preys first
+        to_preys, to_predators = delta[:m].transpose(1, 0, 2), delta[m:].transpose(1, 0, 2)
         return predator_prey_observations(
             layout["vel"],
             to_predators,
