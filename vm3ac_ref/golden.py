@@ -1,4 +1,4 @@
-"""Golden traces of VM3-AC update steps: export and compare (docs/golden-format.md).
+"""Golden traces of update steps of every algorithm: export and compare (docs/golden-format.md).
 
 A trace is a pair of files with one stem: ``<stem>.npz`` (every tensor, one
 ``.npy`` member each, written byte-deterministically) and ``<stem>.json``
@@ -14,6 +14,12 @@ Two export modes:
 * ``train``: a short real training run (Algorithm 1): every environment
   step's acting noise and transition, and every gradient step as above plus
   the replay indices (D-136).
+
+Every algorithm of the registry (:mod:`vm3ac_ref.algorithms`) is traced the
+same way: its record supplies ``init_state``, ``sample_noise``,
+``with_latent``, ``update_step`` and the loop hooks; a :class:`TraceSpec`
+per module (VM3-AC and its reductions, MADDPG, MAVEN) supplies the kind
+catalogue and the intermediates its module computes (D-170..D-172).
 
 :func:`compare_traces` checks a candidate trace tensor by tensor in the
 reference's order (the order the computation produces them) and reports the
@@ -31,16 +37,21 @@ import hashlib
 import io
 import json
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
-from vm3ac_ref.config import VM3AC_ALGOS, RunConfig, VM3ACConfig, resolve_config
+from vm3ac_ref import maddpg, maven, update
+from vm3ac_ref._state import flatten_grads
+from vm3ac_ref.algorithms import algorithm_for
+from vm3ac_ref.config import ALGOS, RunConfig, VM3ACConfig, resolve_config
 from vm3ac_ref.evaluate import child_seed
+from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.io import atomic_write_bytes, write_json
 from vm3ac_ref.losses import actor_loss
 from vm3ac_ref.networks import (
@@ -59,10 +70,13 @@ from vm3ac_ref.networks import (
     v_input,
 )
 from vm3ac_ref.optim import AdamConfig
-from vm3ac_ref.update import TrainState, compute_gradients, init_state, sample_noise, update_step
+from vm3ac_ref.update import TrainState, compute_gradients
 
 FORMAT_NAME = "vm3ac-golden"
-FORMAT_VERSION = "1.0"  # D-130: major.minor; a reader accepts its own major only
+# D-130: major.minor; a reader accepts its own major only.  D-170: 1.1 adds the
+# MADDPG and MAVEN kinds; a trace carries the lowest version defining its kinds
+# (TraceSpec.format_version), so VM3-AC traces still say "1.0".
+FORMAT_VERSION = "1.1"
 # D-134: default tolerances per dtype, |c - r| <= atol + rtol |r| elementwise.
 # Measured against the PyTorch port (7 configurations, hidden 128x128, B = 128,
 # K = 3; docs/golden-format.md Sec. 8): correct float64 implementations use at
@@ -78,7 +92,7 @@ EXIT_OK, EXIT_MISMATCH, EXIT_STRUCTURE = 0, 1, 2
 # update mode; far from train.STREAMS (0..6, appended in order) so it never collides.
 BATCH_STREAM = 100
 TERMINATED_P = 0.25  # D-131: fraction of real ends in synthetic batches (exercises 1 - d)
-OPTIMIZERS = ("actor", "critic")
+OPTIMIZERS = ("actor", "critic")  # the optimizers every algorithm's update step moves
 STEPS = 3  # default K of the update mode: enough to see Adam's moments carry over
 INT_DTYPE = np.dtype(np.int64)
 
@@ -195,6 +209,7 @@ def read_manifest(path) -> dict:
 
 
 # ========================================================== kind catalogue
+# VM3-AC and its reductions (format 1.0; every name, meaning and order unchanged).
 _NETS = {
     "policy": "policy MLP_phi^i([o^i, z]) -> [m, l_raw] of every agent (D-67)",
     "qxi": "variational mean net mu_xi^i([o^i, o^j, a^i, onehot_N(j)]), tanh head (D-69)",
@@ -241,50 +256,188 @@ _EQUATIONS = {
     "eq:practical_value + eq:loss_critic1 (critic)",
     "adam": "Adam, Kingma & Ba with bias correction (D-04)",
 }
+_VM3AC_TARGET_NETS = {"v": "target value nets V_psibar^i"}
+
+# MADDPG (format 1.1, D-170): Lowe et al. 2017, Sec. 4.1; docs/baselines.md steps 1-4.
+_LOWE = "Lowe et al. 2017 Sec. 4.1"
+_MADDPG_NETS = {
+    "policy": ("N", "policy MLP_phi^i(o^i) -> pre-tanh action, mu^i = tanh(.) (D-110)"),
+    "q": ("N", "critic Q^i([x, a^1, ..., a^N]), linear head (D-110)"),
+}
+_MADDPG_TARGET_NETS = {"policy": "target policies mu'^i", "q": "target critics Q'^i"}
+_MADDPG_KINDS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "batch/x": (("B", "X"), "critic input x_t", f"{_LOWE} (minibatch of D)"),
+    "batch/obs": (("N", "B", "O"), "observations o^i_t (policy input)", f"{_LOWE} (actor loss)"),
+    "batch/actions": (("N", "B", "A"), "buffer actions a^i_t", f"{_LOWE} (critic loss), D-113"),
+    "batch/rewards": (("N", "B"), "rewards r^i_t", f"{_LOWE} (critic target y)"),
+    "batch/x_next": (("B", "X"), "x_{t+1}, input of Q'", f"{_LOWE} (critic target y)"),
+    "batch/obs_next": (("N", "B", "O"), "o^i_{t+1}, input of mu'", f"{_LOWE} (critic target y)"),
+    "batch/terminated": (("B",), "d_t: 1 real end, 0 otherwise", "critic target y, D-76"),
+    "target/actions_next": (("N", "B", "A"), "target actions mu'^i(o'^i)", "critic target, D-112"),
+    "target/q_next": (("N", "B"), "Q'^i(x', mu'^1(o'^1), .., mu'^N(o'^N))", "critic target, D-112"),
+    "critic/y": (("N", "B"), "y^i = r^i + gamma (1 - d) Q'^i (a constant)", f"{_LOWE}, D-112"),
+    "critic/q": (("N", "B"), "Q^i(x, a^1, .., a^N) at the buffer actions", f"{_LOWE} critic loss"),
+    "loss/q": (("N",), "critic loss mean_b (Q^i - y^i)^2 / 2", f"{_LOWE} critic loss, D-114"),
+    "actor/pre": (("N", "B", "A"), "pre-tanh policy output MLP_phi^i(o^i)", "D-110, D-114"),
+    "actor/mu": (("N", "B", "A"), "policy actions mu^i(o^i) = tanh(pre)", f"{_LOWE}"),
+    "actor/q": (("N", "B"), "Q^i(x, a^1, .., mu^i(o^i), .., a^N)", f"{_LOWE} actor loss, D-113"),
+    "loss/actor": (("N",), "-mean_b Q^i(.., mu^i, ..) + policy_reg mean(pre^2)", f"{_LOWE}, D-114"),
+}
+_MADDPG_EQUATIONS = {
+    "before": _EQUATIONS["before"],
+    "after": "Adam (D-04); target: Polyak average of mu' and Q' (D-115)",
+    "grad": f"d loss / d parameter: actor loss (actor), critic loss (critic) of {_LOWE}",
+    "adam": _EQUATIONS["adam"],
+}
+
+# Continuous-action MAVEN (format 1.1, D-171): Appendix F as ported in docs/baselines.md.
+_MAVEN_NETS = {
+    "policy": ("N", "policy MLP_phi^i([o^i, onehot_K(z)]) -> [m, l_raw] (D-118, D-123)"),
+    "disc": ("1", "discriminator MLP_upsilon([x, a^1, .., a^N]) -> K logits (D-121)"),
+    "q": ("2N", "twin critics Q^{i,k}([x, a, onehot_K(z)]), network (k-1) N + i (D-120)"),
+    "v": ("N", "value nets V^i([x, onehot_K(z)]) (D-120)"),
+    "zpol": ("1", "latent policy MLP_omega(x_0) -> K logits (D-119)"),
+}
+_MAVEN_TARGET_NETS = {"v": "target value nets V_bar^i([x, onehot_K(z)])"}
+_MAVEN_KINDS: dict[str, tuple[tuple[str, ...], str, str]] = {
+    "batch/x": (("B", "X"), "critic input x_t", "Algorithm 1 (minibatch of D)"),
+    "batch/obs": (("N", "B", "O"), "observations o^i_t", "Algorithm 1 (minibatch of D)"),
+    "batch/actions": (("N", "B", "A"), "buffer actions a^i_t", "eq:loss_critic1 (Sec. 4.1)"),
+    "batch/rewards": (("N", "B"), "rewards r^i_t", "eq:loss_critic2 (Sec. 4.1)"),
+    "batch/x_next": (("B", "X"), "x_{t+1}", "eq:loss_critic2 (Sec. 4.1)"),
+    "batch/obs_next": (("N", "B", "O"), "o^i_{t+1} (unused by MAVEN's step)", "Algorithm 1"),
+    "batch/terminated": (("B",), "d_t: 1 real end, 0 otherwise", "eq:loss_critic2, D-76"),
+    "batch/latent": (("B",), "episode latent z_b in [0, K) (int64)", "D-118, D-143"),
+    "noise/eps": (("N", "B", "A"), "policy noise eps^i_b ~ N(0, I)", "D-125 (reparam.)"),
+    "actor/z": (("B", "Z"), "onehot_K(z_b), the latent input of every net", "D-118"),
+    "actor/mu": (("N", "B", "A"), "policy mean m at [o^i, onehot(z)]", "notes 1.4 item 2, D-123"),
+    "actor/log_std": (("N", "B", "A"), "clamped log-std l at [o^i, onehot(z)]", "D-05"),
+    "actor/u": (("N", "B", "A"), "pre-tanh u = m + exp(l) eps", "Sec. 4.1 (reparam.)"),
+    "actor/actions": (("N", "B", "A"), "fresh same-z actions a~ = tanh(u)", "D-123"),
+    "actor/log_pi": (("N", "B"), "log pi^i(a~^i | o^i, z)", "eq:monte_policy (L = 1), D-123"),
+    "actor/q1": (("N", "B"), "Q^{i,1}(x, a~, z)", "eq:loss_actor_va, eq:practical_value"),
+    "actor/q2": (("N", "B"), "Q^{i,2}(x, a~, z)", "eq:practical_value (Q_min)"),
+    "disc/log_probs": (("B", "Z"), "log q_upsilon(k | x, a~) for every k", "D-121 (log-softmax)"),
+    "disc/log_q": (("B",), "log q_upsilon(z_b | x_b, a~_b) at the stored z", "D-121"),
+    "loss/actor": (("N",), "L^i = mean_b [-Q^{i,1} + beta log pi^i]", "eq:loss_actor_va, D-123"),
+    "loss/mi": ((), "L_MI = -mean_b log q_upsilon(z_b | x_b, a~_b)", "D-121"),
+    "value/v_hat": (("N", "B"), "V_hat^i = min_k Q^{i,k} - beta log pi^i", "eq:practical_value"),
+    "value/v": (("N", "B"), "V^i(x, z)", "eq:practical_value, D-120"),
+    "loss/v": (("N",), "value loss of agent i", "eq:practical_value (Sec. 4.1)"),
+    "critic/v_bar_next": (("N", "B"), "target value V_bar^i(x', z)", "eq:loss_critic2, D-128"),
+    "critic/q_hat": (("N", "B"), "Q target r + gamma (1 - d) V_bar(x', z)", "eq:loss_critic2"),
+    "critic/q": (("C", "N", "B"), "Q^{i,k}(x, a, z) at buffer actions", "eq:loss_critic1"),
+    "loss/q": (("C", "N"), "critic loss of Q^{i,k}", "eq:loss_critic1 (Sec. 4.1)"),
+}
+_MAVEN_EQUATIONS = {
+    "before": _EQUATIONS["before"],
+    "after": "Adam (D-04) on actor, critic; V_bar: Polyak (D-63); latent: unchanged (D-127)",
+    "grad": "d loss / d parameter: sum_i L^i + lambda_MI L_MI (actor: policy, disc; D-121), "
+    "eq:practical_value + eq:loss_critic1 (critic)",
+    "adam": _EQUATIONS["adam"],
+}
 
 
-def _param_doc(buf: str, name: str, what: str, equation: str) -> tuple[tuple[str, ...], str, str]:
+@dataclass(frozen=True)
+class TraceSpec:
+    """What the trace of one algorithm family records, and how (D-170).
+
+    Attributes
+    ----------
+    format_version : str
+        The lowest format version that defines every kind of the family.
+    step_kinds, env_kinds : Mapping
+        Kind -> ``(dims, meaning, equation)`` of a gradient step and of an
+        environment step (train mode); a kind outside ``env_kinds`` is not
+        recorded.
+    nets, target_nets : Mapping
+        Net -> ``(stack token, description)``; target net -> description.
+    equations : Mapping
+        ``before``, ``after``, ``grad``, ``adam``: the equation of each
+        parameter-shaped kind.
+    noise_fields : tuple of str
+        The fields of :class:`Noise` the step uses (recorded as ``noise/*``).
+    step_values : callable
+        ``(state, batch, noise, cfg, dims) -> (grads, {kind: value})``, the
+        intermediates in computation order.
+    derived : callable
+        ``(cfg, dims) -> dict``, the manifest's ``derived`` (without ``adam``).
+    batch_latent : callable or None
+        ``(rng, B, cfg) -> (B,)`` ints: the synthetic episode latents (D-171).
+    episode_end : callable or None
+        Records what ``on_episode_end`` does in train mode (D-172).
+    """
+
+    format_version: str
+    step_kinds: Mapping[str, tuple]
+    env_kinds: Mapping[str, tuple]
+    nets: Mapping[str, tuple[str, str]]
+    target_nets: Mapping[str, str]
+    equations: Mapping[str, str]
+    noise_fields: tuple[str, ...]
+    step_values: Callable
+    derived: Callable
+    batch_latent: Callable | None = None
+    episode_end: Callable | None = None
+
+
+def _param_doc(
+    spec: TraceSpec, buf: str, name: str, what: str, equation: str
+) -> tuple[tuple[str, ...], str, str]:
     """``(dims, meaning, equation)`` of the parameter-shaped tensor ``name`` of ``buf``."""
     net, tensor = name.split("/")
     layer = int(tensor[1:])
-    dims = (_STACK_DIM[net], f"in{layer}" if tensor[0] == "W" else "1", f"out{layer}")
+    dims = (spec.nets[net][0], f"in{layer}" if tensor[0] == "W" else "1", f"out{layer}")
     part = "weight (y = x W + b)" if tensor[0] == "W" else "bias"
-    who = "target value nets V_psibar^i" if buf == "target" else _NETS[net]
+    who = spec.target_nets[net] if buf == "target" else spec.nets[net][1]
     return dims, f"{what}: {who}, layer {layer} {part}", equation
 
 
 # ======================================================== one traced step
-def _add_params(trace: Trace, prefix: str, step, head: str, state: TrainState) -> None:
-    """Every parameter tensor of ``state`` (actor, critic, target) under ``head/`` (D-138)."""
-    bufs = {**state.params, "target": state.target}
+def _buffers(state: TrainState) -> dict[str, FlatParams]:
+    """Every buffer of ``state``: the optimizers' (in their order), then ``target``."""
+    return {**state.params, "target": state.target}
+
+
+def _add_params(
+    trace: Trace, prefix: str, step, head: str, bufs: Mapping[str, FlatParams], spec, sub=""
+) -> None:
+    """Every parameter tensor of ``bufs`` as ``<sub><head>/<buf>/<net>/<tensor>`` (D-138)."""
+    equation = spec.equations[head]
     for buf, flat in bufs.items():
         for name in flat.names():
-            doc = _param_doc(buf, name, f"parameters {head} the step", _EQUATIONS[head])
-            trace.add(prefix, step, f"{head}/{buf}/{name}", flat[name], doc)
+            doc = _param_doc(spec, buf, name, f"parameters {head} the step", equation)
+            trace.add(prefix, step, f"{sub}{head}/{buf}/{name}", flat[name], doc)
 
 
-def _add_adam(trace: Trace, prefix: str, step, head: str, state: TrainState) -> None:
-    """Adam moments (per parameter tensor) and step counters of both optimizers."""
-    for k in OPTIMIZERS:
+def _add_adam(
+    trace: Trace, prefix: str, step, head: str, state: TrainState, spec, optimizers, sub=""
+) -> None:
+    """Adam moments (per parameter tensor) and step counters of the ``optimizers``."""
+    for k in optimizers:
         layout = state.params[k]
         for moment in ("m", "v"):
             moments = layout.with_flat(getattr(state.adam[k], moment))
             what = f"Adam {'first' if moment == 'm' else 'second'} moment {moment} {head} the step"
             for name in layout.names():
-                doc = _param_doc(k, name, what, _EQUATIONS["adam"])
-                trace.add(prefix, step, f"{head}/adam_{moment}/{k}/{name}", moments[name], doc)
+                doc = _param_doc(spec, k, name, what, spec.equations["adam"])
+                trace.add(prefix, step, f"{sub}{head}/adam_{moment}/{k}/{name}", moments[name], doc)
         doc = ((), f"Adam step counter t of the {k} optimizer", "D-04")
-        trace.add(prefix, step, f"{head}/adam_t/{k}", np.int64(state.adam[k].t), doc)
+        trace.add(prefix, step, f"{sub}{head}/adam_t/{k}", np.int64(state.adam[k].t), doc)
 
 
-def _add_inputs(trace: Trace, prefix: str, step, batch: Batch, noise: Noise) -> None:
-    """The minibatch and the noise of one step, in the order of their dataclass fields."""
-    for group, value in (("batch", batch), ("noise", noise)):
-        for f in dataclasses.fields(value):
-            kind = f"{group}/{f.name}"
-            trace.add(prefix, step, kind, getattr(value, f.name), _STEP_KINDS[kind])
+def _add_inputs(trace: Trace, prefix: str, step, batch: Batch, noise: Noise, spec) -> None:
+    """The minibatch (every field) and the noise the step uses, in dataclass field order."""
+    for f in dataclasses.fields(batch):
+        kind = f"batch/{f.name}"
+        trace.add(prefix, step, kind, getattr(batch, f.name), spec.step_kinds[kind])
+    for f in dataclasses.fields(noise):
+        if f.name in spec.noise_fields:
+            kind = f"noise/{f.name}"
+            trace.add(prefix, step, kind, getattr(noise, f.name), spec.step_kinds[kind])
 
 
+# ------------------------------------------------------- VM3-AC, reductions
 def policy_heads(state: TrainState, obs: np.ndarray, noise: Noise, cfg: VM3ACConfig):
     """Policy heads at every latent, ``mu, log_std (N, L, B, A)``, and ``u (N, B, A)``.
 
@@ -345,6 +498,96 @@ def critic_intermediates(state: TrainState, batch: Batch, cfg, dims: Dims, losse
     return out
 
 
+def vm3ac_step_values(state: TrainState, batch: Batch, noise: Noise, cfg, dims: Dims):
+    """Gradients (``update.compute_gradients``) and the VM3-AC intermediates, in order."""
+    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
+    values = actor_intermediates(state, batch, noise, cfg, dims)
+    values |= critic_intermediates(state, batch, cfg, dims, losses)
+    return grads, values
+
+
+# ------------------------------------------------------------------- MADDPG
+def maddpg_step_values(state: TrainState, batch: Batch, noise: Noise, cfg, dims: Dims):
+    """Gradients and the MADDPG intermediates of one step, in computation order (D-170).
+
+    Gradients, losses, ``y`` and the actor's Q are ``maddpg.compute_gradients``'s;
+    the target actions ``mu'(o')``, ``Q'`` at them, Q at the buffer actions
+    and the policy's pre-tanh output are re-evaluated with the same forward
+    functions (``maddpg.policy_forward``, ``networks.scalar_forward``).
+    """
+    grads, losses = maddpg.compute_gradients(state, batch, noise, cfg, dims)
+    actor, critic, n = state.params["actor"], state.params["critic"], dims.n_agents
+    a_next, _, _ = maddpg.policy_forward(state.target.group("policy"), batch.obs_next)
+    next_in = stack_input(q_input(batch.x_next, batch.obs_next, a_next, True), n)  # (N, B, I)
+    q_next, _ = scalar_forward(state.target.group("q"), next_in)  # (N, B)
+    q_in = stack_input(q_input(batch.x, batch.obs, batch.actions, True), n)  # (N, B, I)
+    q_buffer, _ = scalar_forward(critic.group("q"), q_in)  # (N, B)
+    mu, pre, _ = maddpg.policy_forward(actor.group("policy"), batch.obs)  # (N, B, A)
+    values = {"target/actions_next": a_next, "target/q_next": q_next, "critic/y": losses["y"]}
+    values |= {"critic/q": q_buffer, "loss/q": losses["loss_q"]}
+    values |= {"actor/pre": pre, "actor/mu": mu, "actor/q": losses["q_actor"]}
+    values["loss/actor"] = losses["loss_actor"]
+    return grads, values
+
+
+# -------------------------------------------------------------------- MAVEN
+def maven_actor_values(state: TrainState, batch, noise: Noise, cfg, dims: Dims, losses):
+    """MAVEN's kinds ``actor/*``, ``disc/*``, ``loss/actor``, ``loss/mi`` in computation order.
+
+    Fresh actions, log pi, both critics and ``log q(z | x, a~)`` are
+    ``maven.actor_loss``'s; the policy heads at ``[o, onehot(z)]`` and the
+    discriminator's log-softmax over every k are re-evaluated with the same
+    forward functions.  ``loss_mi`` is stored in the trace dtype (it is a
+    float of that dtype's mean, so the cast is exact).
+    """
+    actor, critic = state.params["actor"], state.params["critic"]
+    z_in = maven.latent_input(batch.latent, cfg)  # (B, Z)
+    mu, log_std, _ = policy_forward(actor.group("policy"), policy_input(batch.obs, z_in), cfg)
+    _, _, _, (a, log_pi, q1, q2, log_q) = maven.actor_loss(
+        actor, critic, batch, noise.eps, cfg, dims
+    )
+    disc_in = q_input(batch.x, None, a, True)[None]  # (1, B, X + N A)
+    logits, _ = mlp_apply(actor.group("disc"), disc_in, "none")  # (1, B, Z)
+    out = {"actor/z": z_in, "actor/mu": mu, "actor/log_std": log_std}
+    out |= {"actor/u": mu + np.exp(log_std) * noise.eps, "actor/actions": a}  # (N, B, A)
+    out |= {"actor/log_pi": log_pi, "actor/q1": q1, "actor/q2": q2}
+    out |= {"disc/log_probs": maven.log_softmax(logits[0]), "disc/log_q": log_q}  # (B, Z), (B,)
+    out["loss/actor"] = losses["loss_actor"]
+    out["loss/mi"] = np.asarray(losses["loss_mi"], dtype=np.dtype(cfg.dtype))  # ()
+    return out
+
+
+def maven_critic_values(state: TrainState, batch, cfg, dims: Dims, losses: Mapping):
+    """MAVEN's kinds ``value/*``, ``critic/*``, ``loss/v``, ``loss/q`` in computation order.
+
+    Targets and losses are ``maven.compute_gradients``'s; ``V(x, z)``,
+    ``V_bar(x', z)`` and both critics at the buffer actions are re-evaluated
+    on the inputs ``maven.critic_losses`` builds (z appended, D-120, D-128).
+    """
+    critic, n = state.params["critic"], dims.n_agents
+    z_in = maven.latent_input(batch.latent, cfg)  # (B, Z)
+    v_in = stack_input(np.concatenate([batch.x, z_in], axis=-1), n)  # (N, B, X + Z)
+    v_next_in = stack_input(np.concatenate([batch.x_next, z_in], axis=-1), n)  # (N, B, X + Z)
+    q_shared = np.concatenate([q_input(batch.x, None, batch.actions, True), z_in], axis=-1)
+    out = {"value/v_hat": losses["v_hat"]}
+    out["value/v"], _ = scalar_forward(critic.group("v"), v_in)  # (N, B)
+    out["loss/v"] = losses["loss_v"]
+    out["critic/v_bar_next"], _ = scalar_forward(state.target.group("v"), v_next_in)  # (N, B)
+    out["critic/q_hat"] = losses["q_hat"]
+    q, _ = scalar_forward(critic.group("q"), stack_input(q_shared, 2 * n))  # (2N, B)
+    out |= {"critic/q": q.reshape(2, n, -1), "loss/q": losses["loss_q"]}  # (2, N, B), (2, N)
+    return out
+
+
+def maven_step_values(state: TrainState, batch, noise: Noise, cfg, dims: Dims):
+    """Gradients (``maven.compute_gradients``) and the MAVEN intermediates, in order (D-171)."""
+    grads, losses = maven.compute_gradients(state, batch, noise, cfg, dims)
+    values = maven_actor_values(state, batch, noise, cfg, dims, losses)
+    values |= maven_critic_values(state, batch, cfg, dims, losses)
+    return grads, values
+
+
+# ------------------------------------------------------------- one step
 def trace_update(
     trace: Trace,
     prefix: str,
@@ -352,31 +595,32 @@ def trace_update(
     state: TrainState,
     batch: Batch,
     noise: Noise,
-    cfg: VM3ACConfig,
+    cfg,
     dims: Dims,
 ) -> TrainState:
     """Append every tensor of one gradient step to ``trace``; return the new state.
 
-    Order (docs/golden-format.md Sec. 4; what is recorded: D-137): inputs, parameters
-    and Adam state before, intermediates, gradients, Adam state after,
-    parameters after (batch, noise first).  Gradients and losses are ``update.compute_gradients``'s;
-    the new state is ``update.update_step``'s own.
+    Order (docs/golden-format.md Sec. 4; what is recorded: D-137, D-170,
+    D-171): inputs, parameters and Adam state before, intermediates,
+    gradients, Adam state after, parameters after.  The algorithm is
+    ``cfg``'s record of :mod:`vm3ac_ref.algorithms`; gradients and losses
+    are its module's ``compute_gradients``, the new state its own
+    ``update_step``.
     """
-    _add_inputs(trace, prefix, step, batch, noise)
-    _add_params(trace, prefix, step, "before", state)
-    _add_adam(trace, prefix, step, "before", state)
-    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
-    values = actor_intermediates(state, batch, noise, cfg, dims)
-    values |= critic_intermediates(state, batch, cfg, dims, losses)
+    alg, spec = algorithm_for(cfg), spec_for(cfg)
+    _add_inputs(trace, prefix, step, batch, noise, spec)
+    _add_params(trace, prefix, step, "before", _buffers(state), spec)
+    _add_adam(trace, prefix, step, "before", state, spec, state.params)
+    grads, values = spec.step_values(state, batch, noise, cfg, dims)
     for kind, value in values.items():
-        trace.add(prefix, step, kind, value, _STEP_KINDS[kind])
-    for k in OPTIMIZERS:
-        for name in grads[k].names():
-            doc = _param_doc(k, name, "gradient", _EQUATIONS["grad"])
-            trace.add(prefix, step, f"grad/{k}/{name}", grads[k][name], doc)
-    new_state, _ = update_step(state, batch, noise, cfg, dims)
-    _add_adam(trace, prefix, step, "after", new_state)
-    _add_params(trace, prefix, step, "after", new_state)
+        trace.add(prefix, step, kind, value, spec.step_kinds[kind])
+    for k, g in grads.items():
+        for name in g.names():
+            doc = _param_doc(spec, k, name, "gradient", spec.equations["grad"])
+            trace.add(prefix, step, f"grad/{k}/{name}", g[name], doc)
+    new_state, _ = alg.update_step(state, batch, noise, cfg, dims)
+    _add_adam(trace, prefix, step, "after", new_state, spec, new_state.params)
+    _add_params(trace, prefix, step, "after", _buffers(new_state), spec)
     return new_state
 
 
@@ -401,41 +645,49 @@ def synthetic_batch(rng: np.random.Generator, batch_size: int, dims: Dims, dtype
     return Batch(*(a.astype(dt) for a in arrays))
 
 
+def synthetic_latent(rng: np.random.Generator, batch_size: int, cfg) -> np.ndarray:
+    """MAVEN's synthetic episode latents ``z_b ~ U{0, .., K-1}``, int64 ``(B,)`` (D-171).
+
+    Drawn after the fields of :func:`synthetic_batch`, from the same stream.
+    """
+    return rng.integers(0, cfg.n_latents, size=int(batch_size), dtype=INT_DTYPE)  # (B,)
+
+
 def check_config(config: RunConfig) -> None:
-    """Golden traces cover VM3-AC and its reductions (one code path); refuse anything else."""
-    if not isinstance(config, RunConfig) or not isinstance(config.algo, VM3ACConfig):
-        got = type(getattr(config, "algo", config)).__name__
+    """A trace needs a RunConfig of an algorithm of the registry (any of ``config.ALGOS``)."""
+    if not isinstance(config, RunConfig):
         raise ValueError(
-            f"golden traces: expected a RunConfig of one of {VM3AC_ALGOS} (VM3ACConfig), got {got}"
+            f"golden traces: expected a RunConfig (algorithms {ALGOS}; build it with "
+            f"config.resolve_config), got {type(config).__name__}"
         )
+    spec_for(config.algo)
 
 
-def _base_meta(mode: str, config: RunConfig, dims: Dims, state: TrainState, command) -> dict:
-    """Format, provenance, configuration, derived constants and layout of a trace."""
-    cfg, n = config.algo, dims.n_agents
-    adam = AdamConfig(lr=cfg.lr)
-    derived = {"uses_mi": cfg.uses_mi, "latent_dim": cfg.latent_dim}
-    derived |= {"temperature": cfg.temperature, "centralized": cfg.centralized}
-    derived |= {"mi_coefficient": cfg.mi_coefficient(n), "n_latents": n_latents(cfg)}
-    derived |= {"adam": dataclasses.asdict(adam)}
-    bufs = {**state.params, "target": state.target}
-    layout = {
+def _layout(bufs: Mapping[str, FlatParams]) -> dict[str, list[dict]]:
+    """Per buffer, ``[{name, shape, offset}]`` in flat order (the manifest's ``layout``)."""
+    return {
         k: [
             {"name": nm, "shape": list(f.shapes[nm]), "offset": f.offsets[nm][0]}
             for nm in f.names()
         ]
         for k, f in bufs.items()
     }
+
+
+def _base_meta(mode: str, config: RunConfig, dims: Dims, state: TrainState, command) -> dict:
+    """Format, provenance, configuration, derived constants and layout of a trace."""
+    cfg, spec = config.algo, spec_for(config.algo)
+    derived = spec.derived(cfg, dims) | {"adam": dataclasses.asdict(AdamConfig(lr=cfg.lr))}
     return {
         "format": FORMAT_NAME,
-        "format_version": FORMAT_VERSION,
+        "format_version": spec.format_version,
         "package_version": vm3ac_ref.__version__,
         "mode": mode,
         "command": command,
         "config": config.to_dict(),
         "dims": dataclasses.asdict(dims),
         "derived": derived,
-        "layout": layout,
+        "layout": _layout(_buffers(state)),
     }
 
 
@@ -445,22 +697,28 @@ def export_update_trace(config: RunConfig, dims: Dims, steps: int, command=None)
     Streams of the root seed ``config.train.seed``: ``init`` (train.py's
     ``init`` stream, so the parameters equal those of a training run with
     this seed), ``update`` (the noise, as in training) and ``BATCH_STREAM``
-    (the synthetic minibatches).
+    (the synthetic minibatches; MAVEN's latents after each batch, D-171).
+    The algorithm's functions come from its record in
+    :mod:`vm3ac_ref.algorithms` (``init_state``, ``sample_noise``,
+    ``with_latent``, ``update_step``).
     """
     from vm3ac_ref.train import stream_seed
 
     check_config(config)
     if isinstance(steps, bool) or int(steps) < 1:
         raise ValueError(f"steps: expected an int >= 1, got {steps!r}")
-    cfg, seed = config.algo, config.train.seed
-    state = init_state(np.random.default_rng(stream_seed(seed, "init")), dims, cfg)
+    cfg, seed, B = config.algo, config.train.seed, config.algo.batch_size
+    alg, spec = algorithm_for(cfg), spec_for(cfg)
+    state = alg.init_state(np.random.default_rng(stream_seed(seed, "init")), dims, cfg)
     noise_rng = np.random.default_rng(stream_seed(seed, "update"))
     batch_rng = np.random.default_rng(child_seed(np.random.SeedSequence(seed), BATCH_STREAM))
     trace = Trace(meta=_base_meta("update", config, dims, state, command) | {"steps": int(steps)})
     with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):  # D-135
         for k in range(int(steps)):
-            batch = synthetic_batch(batch_rng, cfg.batch_size, dims, cfg.dtype)
-            noise = sample_noise(noise_rng, cfg.batch_size, dims, cfg)
+            batch = synthetic_batch(batch_rng, B, dims, cfg.dtype)
+            if spec.batch_latent is not None:
+                batch = alg.with_latent(batch, spec.batch_latent(batch_rng, B, cfg))
+            noise = alg.sample_noise(noise_rng, B, dims, cfg)
             state = trace_update(trace, f"update/{k}/", k, state, batch, noise, cfg, dims)
     return trace
 
@@ -484,55 +742,130 @@ _REPLAY_KINDS = {
     "replay/indices": (("B",), "buffer slots of the minibatch", "D-91"),
     "replay/env_step": ((), "environment steps taken before this update", "D-64"),
 }
+# MADDPG: no acting latent; eps is the Gaussian exploration noise (D-111).
+_MADDPG_ENV_KINDS = {k: v for k, v in _ENV_KINDS.items() if k != "explore/z"}
+_MADDPG_ENV_KINDS["explore/eps"] = (
+    ("N", "1", "A"),
+    "exploration noise eps_t: a_t = clip(mu(o_t) + explore_sigma eps_t, -1, 1)",
+    "D-111",
+)
+# MAVEN: the episode latent at each episode start; z_t is its one-hot (nothing drawn).
+_MAVEN_ENV_KINDS = {"reset_seed": _ENV_KINDS["reset_seed"]}
+_MAVEN_ENV_KINDS["episode/latent"] = ((), "episode latent k ~ p(z | x_0) (int64)", "D-119, D-125")
+_MAVEN_ENV_KINDS |= {k: v for k, v in _ENV_KINDS.items() if k != "reset_seed"}
+_MAVEN_ENV_KINDS["explore/z"] = (("1", "Z"), "onehot_K(k), the episode latent as input", "D-142")
+# MAVEN with a learned latent policy: the REINFORCE step at an episode end (D-172).
+_LATENT_STEP_KINDS = {
+    "latent_step/x0": (("X",), "x_0 of the episode that ended", "D-119 (input of p_omega)"),
+    "latent_step/latent": ((), "its latent k (int64)", "D-119"),
+    "latent_step/return": ((), "R = mean over agents of the undiscounted return", "D-92, D-119"),
+    "latent_step/probs": (("Z",), "p_omega(. | x_0) before the step", "D-119 (softmax)"),
+    "latent_step/loss": ((), "-R log p_omega(k | x_0) - eta H(p_omega(. | x_0))", "D-119"),
+}
+_MAVEN_ENV_KINDS |= _LATENT_STEP_KINDS
+_LATENT_STEP_EQUATIONS = {
+    "before": "the latest update's or latent step's after",
+    "after": "Adam (D-04) on the REINFORCE gradient (D-119, D-127)",
+    "grad": "d latent_step/loss / d omega (D-119)",
+    "adam": _EQUATIONS["adam"],
+}
 
 
-def _acting_noise(run, copies: dict, t: int) -> dict[str, np.ndarray]:
-    """The random numbers ``train.choose_action`` drew at step ``t``, redrawn from copies.
+def _acting_noise(run, copies: dict, t: int, starting: bool, spec) -> dict[str, np.ndarray]:
+    """The random numbers ``start_episode`` and ``choose_action`` drew at step ``t``, redrawn.
 
-    Warm-up: ``explore.uniform(-1, 1, (N, A))``; after: ``latent`` gives
-    ``z (1, Z)``, then ``explore`` gives ``eps (N, 1, A)`` (D-64).
+    From copies of the generators taken before the step, through the
+    algorithm's own hooks (D-142): at an episode start ``episode_latent``
+    (MAVEN: one uniform of ``latent``); then warm-up ``explore.uniform(-1,
+    1, (N, A))``, or ``step_latent`` (``latent``: ``z (1, Z)``; MAVEN: the
+    one-hot, nothing drawn) and ``explore``'s ``eps (N, 1, A)`` (D-64).
+    Kinds outside ``spec.env_kinds`` are drawn (to keep the copies in step)
+    but not returned.
     """
-    N, A, dt = run.dims.n_agents, run.dims.act_dim, np.dtype(run.config.algo.dtype)
+    N, A, cfg, alg = run.dims.n_agents, run.dims.act_dim, run.config.algo, run.alg
+    dt, ep, out = np.dtype(cfg.dtype), run.episode, {}
+    if starting:
+        k = alg.episode_latent(copies["latent"], run.state.params, ep.x0, cfg, run.dims)
+        out["episode/latent"] = np.int64(k)
     if t < run.config.train.warmup_steps:
-        return {"explore/uniform": copies["explore"].uniform(-1.0, 1.0, size=(N, A)).astype(dt)}
-    z = copies["latent"].standard_normal((1, run.config.algo.latent_dim), dtype=dt)  # (1, Z)
-    eps = copies["explore"].standard_normal((N, 1, A), dtype=dt)  # (N, 1, A)
-    return {"explore/z": z, "explore/eps": eps}
+        out["explore/uniform"] = copies["explore"].uniform(-1.0, 1.0, size=(N, A)).astype(dt)
+    else:
+        out["explore/z"] = alg.step_latent(copies["latent"], ep.latent, cfg)  # (1, Z)
+        out["explore/eps"] = copies["explore"].standard_normal((N, 1, A), dtype=dt)  # (N, 1, A)
+    return {kind: v for kind, v in out.items() if kind in spec.env_kinds}
 
 
-def _add_env_step(trace: Trace, run, copies: dict, t: int, starting: bool) -> None:
+def _add_env_step(trace: Trace, run, copies: dict, t: int, starting: bool, spec) -> None:
     """Append the acting noise and the stored transition of environment step ``t``."""
     from vm3ac_ref.evaluate import ENV_SEED_HIGH
 
-    prefix = f"env/{t}/"
+    prefix, kinds = f"env/{t}/", spec.env_kinds
     if starting:
         seed = np.int64(copies["env"].integers(0, ENV_SEED_HIGH))
-        trace.add(prefix, t, "reset_seed", seed, _ENV_KINDS["reset_seed"])
-    for kind, value in _acting_noise(run, copies, t).items():
-        trace.add(prefix, t, kind, value, _ENV_KINDS[kind])
+        trace.add(prefix, t, "reset_seed", seed, kinds["reset_seed"])
+    for kind, value in _acting_noise(run, copies, t, starting, spec).items():
+        trace.add(prefix, t, kind, value, kinds[kind])
     a, slot = run.buffer.arrays, (run.buffer.ptr - 1) % run.buffer.capacity
     values = {"x": a["x"][slot], "obs": a["obs"][:, slot], "action": a["actions"][:, slot]}
     values |= {"reward": a["rewards"][:, slot], "x_next": a["x_next"][slot]}
     values |= {"obs_next": a["obs_next"][:, slot], "terminated": a["terminated"][slot]}
     values["truncated"] = np.int64(a["truncated"][slot])
     for kind, value in values.items():
-        trace.add(prefix, t, kind, value, _ENV_KINDS[kind])
+        trace.add(prefix, t, kind, value, kinds[kind])
 
 
-def _traced_replay_update(trace: Trace, run) -> None:
+def maven_latent_step(trace: Trace, prefix: str, t: int, before, after, episode, cfg, spec):
+    """The REINFORCE step of a learned latent policy at an episode end (D-119, D-172).
+
+    Inputs (``x_0``, ``k``, ``R`` as ``maven.on_episode_end`` forms them),
+    the ``latent`` buffer and its Adam state before, ``p_omega(. | x_0)``,
+    the loss and gradient of ``maven.latent_policy_loss``, then the Adam
+    state and buffer after (``after`` is the state ``train.end_episode``
+    left).  Nothing for a uniform latent distribution (no step).
+    """
+    if cfg.latent_policy != "learned":
+        return
+    dt, kinds = np.dtype(cfg.dtype), spec.env_kinds
+    x0, k = episode.x0, np.array([episode.latent])  # (X,), (1,)
+    R = np.array([float(np.mean(episode.ret))], dtype=dt)  # (1,), as on_episode_end forms it
+    zpol = before.params["latent"].group("zpol")
+    loss, g, _ = maven.latent_policy_loss(zpol, x0[None], k, R, cfg.latent_entropy)
+    probs, _ = maven.latent_probs(before.params, x0[None], cfg)  # (1, Z)
+    inputs = {
+        "latent_step/x0": x0,
+        "latent_step/latent": np.int64(k[0]),
+        "latent_step/return": R[0],
+    }
+    for kind, value in inputs.items():
+        trace.add(prefix, t, kind, value, kinds[kind])
+    sub, step_spec = "latent_step/", dataclasses.replace(spec, equations=_LATENT_STEP_EQUATIONS)
+    _add_params(trace, prefix, t, "before", {"latent": before.params["latent"]}, step_spec, sub)
+    _add_adam(trace, prefix, t, "before", before, step_spec, ("latent",), sub)
+    trace.add(prefix, t, "latent_step/probs", probs[0], kinds["latent_step/probs"])
+    trace.add(prefix, t, "latent_step/loss", np.asarray(loss, dtype=dt), kinds["latent_step/loss"])
+    grads = flatten_grads(before.params["latent"], {f"zpol/{n}": v for n, v in g.items()})
+    for name in grads.names():  # layout order
+        doc = _param_doc(step_spec, "latent", name, "gradient", step_spec.equations["grad"])
+        trace.add(prefix, t, f"{sub}grad/latent/{name}", grads[name], doc)
+    _add_adam(trace, prefix, t, "after", after, step_spec, ("latent",), sub)
+    _add_params(trace, prefix, t, "after", {"latent": after.params["latent"]}, step_spec, sub)
+
+
+def _traced_replay_update(trace: Trace, run, spec) -> None:
     """One gradient step of ``train.update_block``, traced, with its replay indices."""
-    cfg, B = run.config.algo, run.config.algo.batch_size
+    cfg, B, alg = run.config.algo, run.config.algo.batch_size, run.alg
     u = run.state.n_updates
     prefix = f"update/{u}/"
     idx = copy.deepcopy(run.rngs["replay"]).integers(0, run.buffer.size, size=B)  # (B,), D-91
-    batch = run.buffer.sample(run.rngs["replay"], B)
-    noise = sample_noise(run.rngs["update"], B, run.dims, cfg)
+    batch, latent = run.buffer.sample_with_latent(run.rngs["replay"], B)
+    batch = alg.with_latent(batch, latent)
+    noise = alg.sample_noise(run.rngs["update"], B, run.dims, cfg)
     trace.add(prefix, u, "replay/indices", idx.astype(INT_DTYPE), _REPLAY_KINDS["replay/indices"])
     trace.add(prefix, u, "replay/env_step", np.int64(run.step), _REPLAY_KINDS["replay/env_step"])
     run.state = trace_update(trace, prefix, u, run.state, batch, noise, cfg, run.dims)
 
 
-def _traced_advance(trace: Trace, run, env) -> None:
+def _traced_advance(trace: Trace, run, env, spec) -> None:
     """``train.advance`` with every environment step and gradient step traced (D-136)."""
     from vm3ac_ref import train
 
@@ -540,19 +873,25 @@ def _traced_advance(trace: Trace, run, env) -> None:
     copies = {k: copy.deepcopy(run.rngs[k]) for k in ("env", "explore", "latent")}
     starting = run.episode is None
     done = train.env_step(run, env)
-    _add_env_step(trace, run, copies, t, starting)
+    _add_env_step(trace, run, copies, t, starting, spec)
     if train.updates_due(run):
         for _ in range(run.config.train.updates_per_block):
-            _traced_replay_update(trace, run)
+            _traced_replay_update(trace, run, spec)
     if done:
+        episode, before = run.episode, run.state
         train.end_episode(run)
+        if spec.episode_end is not None:
+            spec.episode_end(
+                trace, f"env/{t}/", t, before, run.state, episode, run.config.algo, spec
+            )
 
 
 def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, command=None):
     """A trace of a short real training run of ``env_steps`` environment steps (D-136).
 
-    The loop is ``train.py``'s (its ``new_run``, ``env_step`` and schedule);
-    no evaluation and no checkpoint.  Raises ValueError when the run takes no
+    The loop is ``train.py``'s (its ``new_run``, ``env_step``,
+    ``updates_due``, ``end_episode`` and the algorithm's record); no
+    evaluation and no checkpoint.  Raises ValueError when the run takes no
     gradient step (``warmup_steps`` too large for ``env_steps``).
     Returns ``(trace, run)``; ``run`` is the finished run (for checks).
     """
@@ -563,13 +902,14 @@ def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, c
         raise ValueError(f"env_steps: expected an int >= 1, got {env_steps!r}")
     if env_factory is None:
         train.check_env_name(config.train.env)
+    spec = spec_for(config.algo)
     env = (env_factory or train.default_env_factory)(config)
     try:
         with threadpool_limits(limits=config.train.blas_threads, user_api="blas"):  # D-135
             run = train.new_run(config, train.env_dims(env))
             trace = Trace(meta=_base_meta("train", config, run.dims, run.state, command))
             for _ in range(int(env_steps)):
-                _traced_advance(trace, run, env)
+                _traced_advance(trace, run, env, spec)
     finally:
         env.close()
     if run.state.n_updates == 0:
@@ -579,6 +919,76 @@ def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, c
         )
     trace.meta |= {"env_steps": int(env_steps), "steps": run.state.n_updates}
     return trace, run
+
+
+# ============================================================ the families
+def _vm3ac_derived(cfg: VM3ACConfig, dims: Dims) -> dict:
+    """What VM3-AC's switches mean: MI, Z, beta, centralized critics, c and L."""
+    derived = {"uses_mi": cfg.uses_mi, "latent_dim": cfg.latent_dim}
+    derived |= {"temperature": cfg.temperature, "centralized": cfg.centralized}
+    return derived | {
+        "mi_coefficient": cfg.mi_coefficient(dims.n_agents),
+        "n_latents": n_latents(cfg),
+    }
+
+
+def _maddpg_derived(cfg, dims: Dims) -> dict:
+    """MADDPG: no latent, centralized critics, the exploration std (D-111)."""
+    return {"latent_dim": 0, "centralized": True, "explore_sigma": cfg.explore_sigma}
+
+
+def _maven_derived(cfg, dims: Dims) -> dict:
+    """MAVEN: Z = K (the one-hot width), beta, lambda_MI and the latent distribution."""
+    derived = {"latent_dim": cfg.latent_dim, "temperature": cfg.temperature, "centralized": True}
+    return derived | {"mi_weight": cfg.mi_weight, "latent_policy": cfg.latent_policy}
+
+
+VM3AC_SPEC = TraceSpec(
+    format_version="1.0",  # D-170: unchanged since 1.0, so VM3-AC traces stay byte-identical
+    step_kinds=_STEP_KINDS,
+    env_kinds=_ENV_KINDS,
+    nets={k: (_STACK_DIM[k], v) for k, v in _NETS.items()},
+    target_nets=_VM3AC_TARGET_NETS,
+    equations=_EQUATIONS,
+    noise_fields=("z", "eps", "z_extra"),
+    step_values=vm3ac_step_values,
+    derived=_vm3ac_derived,
+)
+MADDPG_SPEC = TraceSpec(
+    format_version="1.1",
+    step_kinds=_MADDPG_KINDS,
+    env_kinds=_MADDPG_ENV_KINDS,
+    nets=_MADDPG_NETS,
+    target_nets=_MADDPG_TARGET_NETS,
+    equations=_MADDPG_EQUATIONS,
+    noise_fields=(),  # D-117: the step draws nothing
+    step_values=maddpg_step_values,
+    derived=_maddpg_derived,
+)
+MAVEN_SPEC = TraceSpec(
+    format_version="1.1",
+    step_kinds=_MAVEN_KINDS,
+    env_kinds=_MAVEN_ENV_KINDS,
+    nets=_MAVEN_NETS,
+    target_nets=_MAVEN_TARGET_NETS,
+    equations=_MAVEN_EQUATIONS,
+    noise_fields=("eps",),  # D-125: z is data (batch/latent); z, z_extra are empty
+    step_values=maven_step_values,
+    derived=_maven_derived,
+    batch_latent=synthetic_latent,
+    episode_end=maven_latent_step,
+)
+# D-170: the trace family of each module of the registry (vm3ac_ref.algorithms).
+TRACE_SPECS: dict[ModuleType, TraceSpec] = {
+    update: VM3AC_SPEC,
+    maddpg: MADDPG_SPEC,
+    maven: MAVEN_SPEC,
+}
+
+
+def spec_for(cfg) -> TraceSpec:
+    """The :class:`TraceSpec` of a configuration or algorithm name, via its registry module."""
+    return TRACE_SPECS[algorithm_for(cfg).module]
 
 
 # ================================================================ compare
@@ -882,7 +1292,7 @@ def add_golden_subparser(subparsers) -> argparse.ArgumentParser:
     e = sub.add_parser("export", help="write STEM.npz and STEM.json")
     e.add_argument("--out", required=True, help="trace stem (writes STEM.npz and STEM.json)")
     e.add_argument("--env", default="cn3", help="environment / preset (default cn3)")
-    e.add_argument("--algo", choices=VM3AC_ALGOS, default="vm3ac")
+    e.add_argument("--algo", choices=ALGOS, default="vm3ac")
     e.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
     e.add_argument("--mode", choices=("update", "train"), default="update")
     e.add_argument("--steps", type=int, help=f"K gradient steps, update mode (default {STEPS})")
