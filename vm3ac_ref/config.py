@@ -20,6 +20,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from vm3ac_ref._state import check_discount_fields
+
 if TYPE_CHECKING:  # the baselines' modules import this one (D-140)
     from vm3ac_ref.maddpg import MADDPGConfig
     from vm3ac_ref.maven import MAVENConfig
@@ -142,12 +144,7 @@ class VM3ACConfig:
         _check_choices(self)
         _check_positive(self, ("lr", "sigma_q", "batch_size", "n_latent_samples"))
         _check_positive(self, ("beta", "z_dim"), strict=False)
-        if not 0.0 <= self.gamma < 1.0:
-            raise ValueError(f"VM3ACConfig.gamma: expected in [0, 1), got {self.gamma}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"VM3ACConfig.tau: expected in (0, 1], got {self.tau}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise ValueError(f"VM3ACConfig.hidden: expected positive widths, got {self.hidden}")
+        check_discount_fields(self)
         if self.log_std_min >= self.log_std_max:
             raise ValueError("VM3ACConfig: expected log_std_min < log_std_max")
         if self.entropy_estimator == "conditional" and self.n_latent_samples != 1:
