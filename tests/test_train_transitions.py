@@ -44,9 +44,8 @@ class CounterEnv(ParallelEnv):
     ``t - a^k`` (any finite function of the action would do).
     """
 
-    metadata = {"name": "counter_v0", "render_modes": []}
-
     def __init__(self, n_agents: int = 2, horizon: int = 4, terminal: bool = False):
+        self.metadata = {"name": "counter_v0", "render_modes": []}
         self.possible_agents = [f"agent_{k}" for k in range(n_agents)]
         self.agents: list[str] = []
         self.horizon, self.terminal = horizon, terminal
