@@ -1,0 +1,310 @@
+"""vm3ac_ref.rundir: the run-directory lock, classification, checks and their messages."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import zipfile
+
+import numpy as np
+import pytest
+
+from vm3ac_ref import rundir
+from vm3ac_ref.algorithms import algorithm_for, resolve_config
+from vm3ac_ref.buffer import ReplayBuffer
+from vm3ac_ref.io import json_array, write_json, write_npz
+from vm3ac_ref.networks import Dims
+
+DIMS = Dims(n_agents=3, obs_dim=18, act_dim=2, x_dim=30)  # cn3's
+# A child process has this long to take the lock and say so.
+CHILD_TIMEOUT = 30
+
+HOLD_LOCK = textwrap.dedent(
+    """
+    import sys
+    from vm3ac_ref.rundir import lock_run_dir
+    lock = lock_run_dir(sys.argv[1])
+    print("locked", flush=True)
+    sys.stdin.readline()
+    lock.release()
+    """
+)
+
+
+def hold_lock_in_child(directory):
+    """A child process holding the lock of ``directory`` until its stdin gets a line."""
+    child = subprocess.Popen(
+        [sys.executable, "-c", HOLD_LOCK, str(directory)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert child.stdout.readline().strip() == "locked"
+    return child
+
+
+# ------------------------------------------------------------------- the lock
+def test_a_second_lock_is_refused_naming_the_holders_pid(tmp_path):
+    with rundir.RunLock(tmp_path) as lock:
+        record = json.loads((tmp_path / rundir.LOCK).read_text())
+        assert record["pid"] == os.getpid()
+        with pytest.raises(rundir.RunDirLocked, match=rf"process {os.getpid()} on host") as info:
+            rundir.RunLock(tmp_path).acquire()  # another open file: flock conflicts
+        assert info.value.holder["pid"] == os.getpid() and isinstance(info.value, ValueError)
+        assert lock.held and lock.stale_holder is None
+    assert not (tmp_path / rundir.LOCK).exists()  # a clean release unlinks the file
+    assert rundir.classify(tmp_path) == rundir.EMPTY
+
+
+def test_the_lock_holds_across_processes_and_frees_when_the_holder_ends(tmp_path):
+    child = hold_lock_in_child(tmp_path)
+    try:
+        with pytest.raises(rundir.RunDirLocked, match=rf"process {child.pid} on host"):
+            rundir.RunLock(tmp_path).acquire()
+    finally:
+        child.communicate("\n", timeout=CHILD_TIMEOUT)
+    assert child.returncode == 0
+    with rundir.RunLock(tmp_path) as lock:
+        assert lock.stale_holder is None  # released cleanly: nothing stale
+
+
+def test_the_lock_of_a_killed_process_is_detected_stale_and_taken_over(tmp_path, capsys):
+    child = hold_lock_in_child(tmp_path)
+    child.kill()  # SIGKILL: no chance to release
+    child.wait(timeout=CHILD_TIMEOUT)
+    assert json.loads((tmp_path / rundir.LOCK).read_text())["pid"] == child.pid
+    assert not rundir.pid_alive(child.pid)
+    lock = rundir.lock_run_dir(tmp_path)
+    try:
+        assert lock.stale_holder["pid"] == child.pid
+        assert json.loads((tmp_path / rundir.LOCK).read_text())["pid"] == os.getpid()
+        err = capsys.readouterr().err
+        assert f"left by process {child.pid}" in err and "no longer running" in err
+    finally:
+        lock.release()
+
+
+def test_a_lock_file_without_a_holder_is_taken_over(tmp_path):
+    (tmp_path / rundir.LOCK).write_text('{"pid": 999999999, "host": "elsewhere"}\n')
+    with rundir.RunLock(tmp_path) as lock:  # no flock on it: whatever it says is stale
+        assert lock.stale_holder["pid"] == 999999999
+
+
+def test_a_locked_but_unlinked_lock_file_does_not_block_the_next_writer(tmp_path):
+    first = rundir.RunLock(tmp_path).acquire()
+    old = os.open(tmp_path / rundir.LOCK, os.O_RDWR)  # opened before the release unlinks it
+    first.release()
+    try:
+        import fcntl
+
+        fcntl.flock(old, fcntl.LOCK_EX | fcntl.LOCK_NB)  # the unlinked file's lock
+        with rundir.RunLock(tmp_path) as second:  # locks a new file at the path
+            assert second.held
+            with pytest.raises(rundir.RunDirLocked):
+                rundir.RunLock(tmp_path).acquire()
+    finally:
+        os.close(old)
+
+
+# --------------------------------------------------------- what a directory is
+def test_classify_names_absent_empty_run_and_not_a_run(tmp_path):
+    assert rundir.classify(tmp_path / "missing") == rundir.ABSENT
+    assert rundir.classify(tmp_path) == rundir.EMPTY
+    (tmp_path / ".checkpoint.npz.k2j3.tmp").write_bytes(b"partial")
+    (tmp_path / rundir.LOCK).write_text("")
+    assert rundir.classify(tmp_path) == rundir.EMPTY
+    (tmp_path / "evals.csv").write_text("step\n")
+    assert rundir.classify(tmp_path) == rundir.NOT_A_RUN  # evals.csv alone is no run
+    (tmp_path / "checkpoint.npz").write_bytes(b"")
+    assert rundir.classify(tmp_path) == rundir.RUN
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    assert rundir.classify(other) == rundir.NOT_A_RUN
+    (other / "config.json").write_text("{}")
+    assert rundir.classify(other) == rundir.RUN
+    with pytest.raises(ValueError, match=r"notes.txt: is a file, expected a run directory"):
+        rundir.classify(other / "notes.txt")
+
+
+def test_prepare_run_dir_names_a_file_a_file_parent_and_an_unwritable_place(tmp_path):
+    assert rundir.prepare_run_dir(tmp_path / "a" / "b") is True
+    assert rundir.prepare_run_dir(tmp_path / "a" / "b") is False
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(ValueError, match=r"f: is a file; expected a run directory"):
+        rundir.prepare_run_dir(tmp_path / "f")
+    with pytest.raises(ValueError, match=r"f/g/h: lies under .*f, which is a file"):
+        rundir.prepare_run_dir(tmp_path / "f" / "g" / "h")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_prepare_run_dir_refuses_an_unwritable_directory(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o555)
+    with pytest.raises(ValueError, match="cannot create the run directory"):
+        rundir.prepare_run_dir(ro / "run")
+    with pytest.raises(ValueError, match="not writable"):
+        rundir.prepare_run_dir(ro)
+
+
+@pytest.mark.skipif(not os.path.isdir("/sys/kernel"), reason="needs Linux sysfs")
+def test_prepare_run_dir_refuses_a_place_even_root_cannot_write():
+    with pytest.raises(ValueError, match="/sys/kernel/vm3ac-run: cannot create the run directory"):
+        rundir.prepare_run_dir("/sys/kernel/vm3ac-run")
+
+
+KILLED_WRITE = textwrap.dedent(
+    """
+    import os, signal, sys
+    import numpy as np
+    from vm3ac_ref import io
+    os.fsync = lambda fd: os.kill(os.getpid(), signal.SIGKILL)  # die mid-write
+    io.write_npz(sys.argv[1], {"a": np.zeros(10)})
+    """
+)
+
+
+def test_a_write_killed_midway_leaves_a_temporary_that_cleaning_removes(tmp_path):
+    target = tmp_path / rundir.CHECKPOINT
+    done = subprocess.run([sys.executable, "-c", KILLED_WRITE, str(target)], timeout=60)
+    assert done.returncode == -signal.SIGKILL
+    left = [p.name for p in tmp_path.iterdir()]
+    assert len(left) == 1 and rundir.is_run_temporary(left[0]), left  # io's real name
+    (tmp_path / ".config.json.x1.tmp").write_text("{")
+    (tmp_path / ".evals.csv.x2.tmp").write_text("step")
+    keep = [".other.x.tmp", "notes.tmp", ".checkpoint.npz"]
+    for name in keep:
+        (tmp_path / name).write_text("keep")
+    with pytest.raises(ValueError, match="only while holding its lock"):
+        rundir.remove_stale_temporaries(tmp_path, rundir.RunLock(tmp_path))
+    with rundir.RunLock(tmp_path) as lock:
+        removed = rundir.remove_stale_temporaries(tmp_path, lock)
+    assert sorted(p.name for p in removed) == sorted(
+        [left[0], ".config.json.x1.tmp", ".evals.csv.x2.tmp"]
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(keep)
+
+
+# ---------------------------------------------------------- config comparison
+def test_config_differences_names_each_differing_field():
+    a = {"algo": {"lr": 0.1, "hidden": [8, 8], "x": True}, "train": {"total_steps": 5, "env": "e"}}
+    b = {"algo": {"lr": 0.2, "hidden": (8, 8), "x": 1}, "train": {"total_steps": 9}}
+    assert rundir.config_differences(a, b) == [
+        "algo.lr (0.1 vs 0.2)",
+        "algo.x (True vs 1)",
+        "train.env ('e' vs '<absent>')",
+    ]
+    assert rundir.config_differences(a, a) == []
+
+
+def test_check_resume_config_refuses_an_edited_config_json(tmp_path):
+    saved = resolve_config("cn3", "vm3ac").to_dict()
+    rundir.check_resume_config(tmp_path, saved)  # no config.json: the resume writes it
+    doc = {**saved, "seed": saved["train"]["seed"], "version": "0.0"}
+    write_json(tmp_path / "config.json", doc)
+    rundir.check_resume_config(tmp_path, saved)
+    doc["train"] = {**saved["train"], "total_steps": 10}  # the one field a resume may change
+    write_json(tmp_path / "config.json", doc)
+    rundir.check_resume_config(tmp_path, saved)
+    doc["algo"] = {**saved["algo"], "lr": 0.5}
+    doc["seed"] = 7
+    write_json(tmp_path / "config.json", doc)
+    with pytest.raises(ValueError, match=r"disagree on algo.lr \(0.5 vs 0.0003\), seed \(7 vs 0\)"):
+        rundir.check_resume_config(tmp_path, saved)
+    (tmp_path / "config.json").write_text('{"algo": ')
+    with pytest.raises(ValueError, match=r"config.json: cannot read it as JSON"):
+        rundir.check_resume_config(tmp_path, saved)
+
+
+# ------------------------------------------------------------ trusted names
+@pytest.mark.parametrize(
+    ("saved", "given", "trust", "match"),
+    [
+        ("cn3", None, False, None),
+        ("sisl/multiwalker-v10", None, False, None),
+        ("os:abort", "os:abort", False, None),
+        ("os:abort", None, True, None),
+        ("os:abort", None, False, r"'os:abort', a 'module:attr' factory .* --trust-env"),
+        ("cn3", "pp2", False, r"--env 'pp2': .* was trained on 'cn3'"),
+        ("os:abort", "tests.product_game:parallel_env", True, r"trained on 'os:abort'"),
+    ],
+)
+def test_check_env_trusted(saved, given, trust, match):
+    if match is None:
+        rundir.check_env_trusted(saved, given, trust, "run/checkpoint.npz")
+    else:
+        with pytest.raises(ValueError, match=match):
+            rundir.check_env_trusted(saved, given, trust, "run/checkpoint.npz")
+
+
+# ---------------------------------------------------------------- memory
+def test_buffer_bytes_is_the_allocated_buffer():
+    for dtype in ("float64", "float32"):
+        buf = ReplayBuffer(37, DIMS, dtype)
+        assert rundir.buffer_bytes(37, DIMS, dtype) == sum(a.nbytes for a in buf.arrays.values())
+
+
+@pytest.mark.parametrize("algo", ["vm3ac", "ma-sac", "i-sac", "maddpg", "maven"])
+def test_network_bytes_count_the_initialized_buffers(algo):
+    config = resolve_config("cn3", algo, {"hidden": "16,8", "batch_size": 4})
+    state = algorithm_for(config.algo).init_state(np.random.default_rng(0), DIMS, config.algo)
+    optimized = sum(p.flat.nbytes for p in state.params.values())  # initialized for real
+    expected = 4 * optimized + state.target.flat.nbytes  # params, grads, Adam m and v; target
+    est = rundir.memory_estimate(config, DIMS)
+    assert est.networks == expected
+    assert est.total == est.buffer + est.networks + est.batch
+
+
+def test_check_memory_refuses_what_cannot_fit_naming_the_parts():
+    config = resolve_config("cn3", "vm3ac", {"buffer_size": 10**9})
+    est = rundir.memory_estimate(config, DIMS)
+    assert rundir.check_memory(config, DIMS, available=est.total) == est
+    with pytest.raises(ValueError, match=r"needs at least .* GiB: replay buffer \(buffer_size="):
+        rundir.check_memory(config, DIMS, available=est.total - 1)
+    wide = resolve_config("cn3", "vm3ac", {"hidden": "1000000,1000000"})
+    with pytest.raises(ValueError, match=r"networks \(hidden=\(1000000, 1000000\)\)"):
+        rundir.check_memory(wide, DIMS)  # about 10^13 parameters against this machine
+    available, source = rundir.available_memory()
+    assert available is None or (available > 0 and source)
+
+
+# ------------------------------------------------------------- checkpoints
+def valid_checkpoint(path):
+    write_npz(path, {"meta": json_array({"config": {}, "step": 0}), "x": np.arange(1000.0)})
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "no_meta", "bad_meta"])
+def test_a_damaged_checkpoint_is_a_one_line_error_naming_the_file(tmp_path, damage):
+    path = tmp_path / rundir.CHECKPOINT
+    valid_checkpoint(path)
+    arrays, meta = rundir.read_checkpoint_file(path)
+    assert meta["step"] == 0 and arrays["x"].shape == (1000,)
+    data = path.read_bytes()
+    if damage == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "flip":  # inside the array's bytes: the CRC check fails
+        i = data.index(np.arange(1000.0)[500:].tobytes()[:8])
+        path.write_bytes(data[:i] + bytes([data[i] ^ 0xFF]) + data[i + 1 :])
+    elif damage == "garbage":
+        path.write_bytes(b"not a zip file at all")
+    elif damage == "no_meta":
+        write_npz(path, {"x": np.zeros(3)})
+    else:
+        write_npz(path, {"meta": np.array("{not json")})
+    with pytest.raises(ValueError, match=rf"{path}: ") as info:
+        rundir.read_checkpoint_file(path)
+    assert "\n" not in str(info.value)
+    assert zipfile.is_zipfile(path) or damage in ("truncate", "garbage")
+
+
+# -------------------------------------------------------------- Ctrl-C
+def test_the_first_ctrl_c_is_deferred_and_a_second_interrupts():
+    before = signal.getsignal(signal.SIGINT)
+    with rundir.DeferredInterrupt() as stop:
+        os.kill(os.getpid(), signal.SIGINT)
+        assert stop.requested
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is before

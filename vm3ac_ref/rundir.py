@@ -1,0 +1,602 @@
+"""Run directories: one writer at a time, what a directory holds, checks before any work.
+
+A run directory holds ``config.json``, ``checkpoint.npz`` and ``evals.csv``
+(written atomically by :mod:`vm3ac_ref.io`, D-90) and, while a process
+trains in it, the lock file ``.lock``.  This module has the mechanisms the
+training entry points use before they build anything (D-173..D-176):
+
+- :class:`RunLock`: an exclusive ``fcntl.flock`` on ``.lock`` for as long as
+  a process trains in the directory, the holder's PID written in the file;
+  a second writer gets :class:`RunDirLocked` naming that PID, and the lock of
+  a process that died (``kill -9``) is free, so it is taken over (D-173);
+- :func:`classify`: ``absent``, ``empty``, ``run`` or ``not-a-run``;
+- :func:`prepare_run_dir`: ``--out`` that is a file, lies under a file or
+  cannot be written is a ValueError before any environment is built;
+- :func:`remove_stale_temporaries`: the ``.checkpoint.npz.*.tmp`` (and other
+  run files') temporaries a killed write left behind;
+- :func:`config_differences` / :func:`check_resume_config`: an edited
+  ``config.json``, or a checkpoint of another run copied in, is refused
+  naming the fields that differ (D-175);
+- :func:`check_env_trusted`: a ``module:attr`` environment read from a file
+  is imported only when the caller names it again (D-176);
+- :func:`memory_estimate` / :func:`check_memory`: what a configuration needs
+  (buffer + networks + a batch) against the memory available;
+- :func:`read_checkpoint_file`: a truncated or corrupted ``checkpoint.npz``
+  is a one-line ValueError naming the file;
+- :class:`DeferredInterrupt`: Ctrl-C during training is taken at the next
+  step boundary, where a checkpoint is consistent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import re
+import signal
+import socket
+import sys
+import threading
+import time
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from vm3ac_ref.io import TMP_SUFFIX, from_json_array, read_json, read_npz
+
+CONFIG = "config.json"
+CHECKPOINT = "checkpoint.npz"
+EVALS = "evals.csv"
+LOCK = ".lock"
+# The files a run writes (train.py); their atomic writes' temporaries are
+# ".<name>.<random>.tmp" (io.atomic_write_bytes).
+RUN_FILES = (CONFIG, CHECKPOINT, EVALS)
+ABSENT, EMPTY, RUN, NOT_A_RUN = "absent", "empty", "run", "not-a-run"
+# The one field a resume may change (D-98); config.json's top-level "version"
+# is the package that wrote it, not part of the run.
+RESUMABLE_FIELDS = ("train.total_steps",)
+# Seconds a second writer waits for a fresh holder to write its PID.
+HOLDER_WAIT = 1.0
+# Attempts to lock a lock file that its releasing holder unlinks meanwhile.
+LOCK_ATTEMPTS = 20
+# Every optimized network buffer holds parameters, gradients and Adam's two
+# moments at once; a target buffer only its parameters.
+OPTIMIZED_COPIES, TARGET_COPIES = 4, 1
+# A batch keeps each layer's input and output for the backward pass, and the
+# backward one array of the same size: at least twice the activations.
+BATCH_COPIES = 2
+
+
+class RunDirLocked(ValueError):
+    """Another live process trains in the run directory (it holds the lock)."""
+
+    def __init__(self, message: str, holder: dict | None):
+        super().__init__(message)
+        self.holder = holder
+
+
+# ------------------------------------------------------------------ the lock
+def _holder_record() -> dict:
+    """What the lock file says about its holder: PID, host and start time."""
+    started = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    return {"pid": os.getpid(), "host": socket.gethostname(), "since": started}
+
+
+def _read_holder(fd: int) -> dict | None:
+    """The record in an open lock file, or None when it is empty or unreadable."""
+    text = os.pread(fd, 4096, 0).decode("utf-8", "replace").strip()
+    if not text:
+        return None
+    try:
+        record = json.loads(text)
+    except ValueError:
+        return {"pid": None, "text": text}
+    return record if isinstance(record, dict) else {"pid": None, "text": text}
+
+
+def pid_alive(pid) -> bool:
+    """Whether a process with this PID exists on this host (``kill(pid, 0)``)."""
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    return True
+
+
+def describe_holder(holder: dict | None) -> str:
+    """``process 1234 on host h (since ...)``, or what is known of it."""
+    if not holder or holder.get("pid") is None:
+        return "another process (its PID is not written yet)"
+    where = f" on host {holder['host']}" if holder.get("host") else ""
+    since = f" since {holder['since']}" if holder.get("since") else ""
+    return f"process {holder['pid']}{where}{since}"
+
+
+class RunLock:
+    """Exclusive lock of one run directory (D-173): ``fcntl.flock`` on ``<dir>/.lock``.
+
+    The kernel drops a ``flock`` when its holder exits, however it exits
+    (``kill -9`` included), so a lock is stale exactly when ``flock``
+    succeeds: no PID-liveness guess, no race between two processes taking
+    over the same stale lock, and a reused PID cannot keep a dead run
+    locked.  The PID is written in the file for the second writer's message
+    and for a person; a clean release unlinks the file, so a lock file with
+    a PID found free is the trace of a process that died holding it
+    (:attr:`stale_holder`).  Use as a context manager.
+    """
+
+    def __init__(self, directory: str | os.PathLike):
+        self.directory = Path(directory)
+        self.path = self.directory / LOCK
+        self.stale_holder: dict | None = None
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        """Whether this object holds the lock."""
+        return self._fd is not None
+
+    def acquire(self) -> RunLock:
+        """Take the lock or raise :class:`RunDirLocked` naming the holder's PID."""
+        if self._fd is not None:
+            raise ValueError(f"{self.path}: this RunLock is held already")
+        for _ in range(LOCK_ATTEMPTS):
+            fd = self._open()
+            try:
+                if not _try_flock(fd, self.path):
+                    raise self._locked_error(fd)
+                if self._still_linked(fd):
+                    self.stale_holder = _read_holder(fd)
+                    _write_record(fd, _holder_record())
+                    self._fd = fd
+                    return self
+            except BaseException:
+                os.close(fd)
+                raise
+            os.close(fd)  # its holder unlinked the file we locked: lock the new one
+        raise ValueError(f"{self.path}: could not lock it ({LOCK_ATTEMPTS} attempts)")
+
+    def release(self) -> None:
+        """Unlink the lock file, then drop the lock (no-op when not held)."""
+        if self._fd is None:
+            return
+        try:
+            os.unlink(self.path)
+        except FileNotFoundError:
+            pass
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire() if self._fd is None else self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+    def _open(self) -> int:
+        try:
+            return os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise ValueError(f"{self.directory}: cannot create its lock file ({_why(e)})") from None
+
+    def _still_linked(self, fd: int) -> bool:
+        """Whether ``self.path`` is still the file ``fd`` locked (a release unlinks it)."""
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            return False
+        mine = os.fstat(fd)
+        return (st.st_dev, st.st_ino) == (mine.st_dev, mine.st_ino)
+
+    def _locked_error(self, fd: int) -> RunDirLocked:
+        holder = _read_holder(fd)
+        deadline = time.monotonic() + HOLDER_WAIT
+        while (holder is None or holder.get("pid") is None) and time.monotonic() < deadline:
+            time.sleep(0.02)  # the holder took the lock an instant ago: its PID follows
+            holder = _read_holder(fd)
+        return RunDirLocked(
+            f"{self.directory} is in use: {describe_holder(holder)} is training in it "
+            f"(lock {self.path}); wait for it to finish or stop it, then try again",
+            holder,
+        )
+
+
+def _try_flock(fd: int, path: Path) -> bool:
+    """``flock(LOCK_EX | LOCK_NB)``: True if taken, False if another holds it."""
+    try:
+        import fcntl
+    except ImportError:
+        raise ValueError(
+            f"{path}: run-directory locks need fcntl.flock (POSIX); this platform has none"
+        ) from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    except OSError as e:  # ENOLCK, EOPNOTSUPP: a filesystem without locks
+        raise ValueError(f"{path}: cannot lock it on this filesystem ({_why(e)})") from None
+    return True
+
+
+def _write_record(fd: int, record: dict) -> None:
+    data = (json.dumps(record) + "\n").encode("utf-8")
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, data, 0)
+    os.fsync(fd)
+
+
+def lock_run_dir(directory: str | os.PathLike, announce=None) -> RunLock:
+    """Take :class:`RunLock` of ``directory`` (which must exist).
+
+    When the lock is taken over from a process that died holding it, one
+    line says so on ``announce`` (``sys.stderr`` by default; ``False``: silent).
+    """
+    lock = RunLock(directory).acquire()
+    if lock.stale_holder is not None and announce is not False:
+        print(
+            f"vm3ac: took over the lock of {lock.directory} left by "
+            f"{describe_holder(lock.stale_holder)}, which is no longer running",
+            file=announce or sys.stderr,
+        )
+    return lock
+
+
+# --------------------------------------------------------- what a directory is
+def _why(e: OSError) -> str:
+    return e.strerror or type(e).__name__
+
+
+def is_run_temporary(name: str) -> bool:
+    """Whether ``name`` is a temporary of an atomic write of a run file (``.<file>.*.tmp``)."""
+    return any(
+        name.startswith(f".{f}.") and name.endswith(TMP_SUFFIX) and len(name) > len(f) + 6
+        for f in RUN_FILES
+    )
+
+
+def classify(directory: str | os.PathLike) -> str:
+    """``absent``, ``empty``, ``run`` or ``not-a-run``.
+
+    ``empty``: nothing but a lock file and temporaries of run files;
+    ``run``: a ``config.json`` or a ``checkpoint.npz`` is there; anything
+    else (other files, or only an ``evals.csv``) is ``not-a-run``.  A path
+    that exists and is not a directory raises ValueError.
+    """
+    d = Path(directory)
+    if not d.exists():
+        return ABSENT
+    if not d.is_dir():
+        raise ValueError(f"{d}: is a file, expected a run directory")
+    names = {p.name for p in d.iterdir()}
+    if CONFIG in names or CHECKPOINT in names:
+        return RUN
+    if all(n == LOCK or is_run_temporary(n) for n in names):
+        return EMPTY
+    return NOT_A_RUN
+
+
+def prepare_run_dir(directory: str | os.PathLike) -> bool:
+    """Create ``directory`` (and parents) if needed; True when it was created here.
+
+    ValueError, naming the path, when it is a file, lies under a file or
+    cannot be created or written: all found before any environment is built.
+    """
+    d = Path(directory)
+    for parent in (d, *d.parents):
+        if parent.exists() and not parent.is_dir():
+            what = "is a file" if parent == d else f"lies under {parent}, which is a file"
+            raise ValueError(f"{d}: {what}; expected a run directory")
+    created = not d.exists()
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{d}: cannot create the run directory ({_why(e)})") from None
+    if not os.access(d, os.W_OK | os.X_OK):
+        raise ValueError(f"{d}: the run directory is not writable")
+    return created
+
+
+def stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """The temporaries of run files in ``directory`` (left by a killed atomic write)."""
+    d = Path(directory)
+    return sorted(p for p in d.iterdir() if is_run_temporary(p.name) and p.is_file())
+
+
+def remove_stale_temporaries(directory: str | os.PathLike, lock: RunLock) -> list[Path]:
+    """Remove :func:`stale_temporaries`; only under ``lock`` (no writer is using them)."""
+    if not lock.held or lock.directory.resolve() != Path(directory).resolve():
+        raise ValueError(f"{directory}: remove temporaries only while holding its lock")
+    removed = stale_temporaries(directory)
+    for p in removed:
+        p.unlink(missing_ok=True)
+    return removed
+
+
+# ---------------------------------------------------------- config comparison
+def flatten(doc: Mapping, prefix: str = "") -> dict[str, object]:
+    """``{"algo": {"lr": 1}}`` -> ``{"algo.lr": 1}`` (lists kept as values)."""
+    out: dict[str, object] = {}
+    for k, v in doc.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out |= flatten(v, key + ".")
+        else:
+            out[key] = v
+    return out
+
+
+def config_differences(a: Mapping, b: Mapping, ignore=RESUMABLE_FIELDS) -> list[str]:
+    """``field (a, b)`` for every field where the nested dicts ``a`` and ``b`` differ.
+
+    Lists and tuples compare by value; a field missing on one side shows as
+    ``<absent>``.  Fields in ``ignore`` are skipped.
+    """
+    fa, fb = flatten(a), flatten(b)
+    missing = "<absent>"
+    diffs = []
+    for key in sorted(set(fa) | set(fb)):
+        va, vb = fa.get(key, missing), fb.get(key, missing)
+        if key in ignore or _same(va, vb):
+            continue
+        diffs.append(f"{key} ({va!r} vs {vb!r})")
+    return diffs
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, bool) or isinstance(b, bool):
+        return type(a) is type(b) and a == b
+    return a == b
+
+
+def check_resume_config(run_dir: str | os.PathLike, saved: Mapping) -> None:
+    """ValueError unless ``config.json`` agrees with the checkpoint's config ``saved`` (D-175).
+
+    ``saved`` is ``RunConfig.to_dict()`` of the checkpoint.  Every field but
+    ``train.total_steps`` must agree, and config.json's ``seed`` must equal
+    ``train.seed``; a missing config.json (the run died before writing it)
+    passes, since the resume rewrites it.
+    """
+    path = Path(run_dir) / CONFIG
+    if not path.exists():
+        return
+    doc = read_config_file(path)
+    written = {k: doc.get(k) for k in ("algo", "train")}
+    diffs = config_differences(written, saved)
+    if "seed" in doc and not _same(doc["seed"], saved.get("train", {}).get("seed")):
+        diffs.append(f"seed ({doc['seed']!r} vs {saved.get('train', {}).get('seed')!r})")
+    if diffs:
+        raise ValueError(
+            f"{path} and {path.parent / CHECKPOINT} disagree on {', '.join(diffs)} "
+            f"(config.json vs checkpoint); a resume continues the checkpoint's run and may "
+            f"change only total_steps (--steps): restore config.json, or start a new run"
+        )
+
+
+def read_config_file(path: str | os.PathLike) -> dict:
+    """A run's ``config.json`` as a dict, or a ValueError naming the file."""
+    try:
+        doc = read_json(path)
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise ValueError(f"{path}: cannot read it as JSON ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("algo"), dict):
+        raise ValueError(f"{path}: expected an object with 'algo' and 'train' objects")
+    if not isinstance(doc.get("train"), dict):
+        raise ValueError(f"{path}: expected an object with 'algo' and 'train' objects")
+    return doc
+
+
+# ------------------------------------------------------------ trusted names
+def imports_code(env_name: str) -> bool:
+    """Whether building ``env_name`` imports and calls a named object (``module:attr``)."""
+    return ":" in env_name
+
+
+def check_env_trusted(saved: str, given: str | None, trust: bool, source) -> None:
+    """ValueError unless the environment ``saved``, read from file ``source``, may be built (D-176).
+
+    A registry or PettingZoo name is always fine.  A ``module:attr`` name
+    would import ``module`` and call ``attr``: only when the caller gives the
+    same name again (``given``, ``--env``) or trusts the file (``--trust-env``).
+    A ``given`` name that differs from ``saved`` is refused too: a run is
+    continued or evaluated in its own environment.
+    """
+    if given is not None and given != saved:
+        raise ValueError(
+            f"--env {given!r}: {source} was trained on {saved!r}; give that name or none"
+        )
+    if imports_code(saved) and given is None and not trust:
+        raise ValueError(
+            f"{source} names the environment {saved!r}, a 'module:attr' factory that would be "
+            f"imported and called; to run it, give it again (--env {saved}) or pass --trust-env"
+        )
+
+
+# ---------------------------------------------------------------- memory
+@dataclasses.dataclass(frozen=True)
+class MemoryEstimate:
+    """Bytes a configuration needs at least: replay buffer, networks, one batch."""
+
+    buffer: int
+    networks: int
+    batch: int
+
+    @property
+    def total(self) -> int:
+        """The sum of the three parts."""
+        return self.buffer + self.networks + self.batch
+
+
+def buffer_bytes(capacity: int, dims, dtype) -> int:
+    """Exact bytes of a ReplayBuffer of ``capacity`` (buffer.py's fields and types)."""
+    f = np.dtype(dtype).itemsize
+    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
+    floats = 2 * X + 2 * N * O + N * A + N + 1  # x, x', o, o', a, r, terminated
+    return int(capacity) * (floats * f + 1 + 8)  # + truncated (bool), latent (int64)
+
+
+def memory_estimate(config, dims) -> MemoryEstimate:
+    """What ``config`` (a RunConfig) needs at least for environment dims ``dims``.
+
+    The buffer exactly; the networks from the algorithm's ``buffer_layouts``
+    (parameters, gradients and two Adam moments of each optimized buffer, the
+    target's parameters); a batch as twice the layer inputs and outputs of
+    every network for ``batch_size`` samples.  No allocation happens here.
+    """
+    from vm3ac_ref.algorithms import algorithm_for
+
+    cfg = config.algo
+    f = np.dtype(cfg.dtype).itemsize
+    layouts = algorithm_for(cfg).module.buffer_layouts(dims, cfg)
+    nets = acts = 0
+    for name, shapes in layouts.items():
+        n_params = sum(math.prod(s) for s in shapes.values())
+        nets += n_params * (TARGET_COPIES if name == "target" else OPTIMIZED_COPIES)
+        if name != "target":
+            acts += sum(s[0] * (s[1] + s[2]) for s in shapes.values() if len(s) == 3)
+    return MemoryEstimate(
+        buffer=buffer_bytes(config.train.buffer_size, dims, cfg.dtype),
+        networks=nets * f,
+        batch=BATCH_COPIES * cfg.batch_size * acts * f,
+    )
+
+
+def _meminfo_available(path: str = "/proc/meminfo") -> int | None:
+    try:
+        with open(path, encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def _cgroup_available() -> int | None:
+    """memory.max - memory.current of this process's cgroup (v2), if limited."""
+    try:
+        with open("/proc/self/cgroup", encoding="ascii") as fh:
+            rel = fh.read().strip().split("::", 1)[1]
+        base = Path("/sys/fs/cgroup") / rel.lstrip("/")
+        limit = (base / "memory.max").read_text().strip()
+        if limit == "max":
+            return None
+        return int(limit) - int((base / "memory.current").read_text())
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def available_memory() -> tuple[int | None, str]:
+    """Bytes this process may still allocate and where the number comes from."""
+    candidates = [(_meminfo_available(), "MemAvailable in /proc/meminfo")]
+    candidates.append((_cgroup_available(), "the cgroup's memory.max"))
+    if candidates[0][0] is None:
+        try:
+            pages = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+        except (ValueError, OSError, AttributeError):
+            pages = None
+        candidates.append((pages, "os.sysconf available pages"))
+    known = [(b, s) for b, s in candidates if b is not None]
+    return min(known) if known else (None, "unknown")
+
+
+def _gib(n: int) -> str:
+    return f"{n / 2**30:.3g} GiB"
+
+
+def check_memory(config, dims, available: int | None = None) -> MemoryEstimate:
+    """ValueError when :func:`memory_estimate` exceeds the memory available; else the estimate."""
+    est = memory_estimate(config, dims)
+    source = "given"
+    if available is None:
+        available, source = available_memory()
+    if available is not None and est.total > available:
+        a, t = config.algo, config.train
+        raise ValueError(
+            f"the configuration needs at least {_gib(est.total)}: replay buffer "
+            f"(buffer_size={t.buffer_size}) {_gib(est.buffer)}, networks "
+            f"(hidden={tuple(a.hidden)}) {_gib(est.networks)}, a batch "
+            f"(batch_size={a.batch_size}) {_gib(est.batch)}; only {_gib(available)} is "
+            f"available ({source}); reduce buffer_size, hidden or batch_size"
+        )
+    return est
+
+
+# ------------------------------------------------------------- checkpoints
+def read_checkpoint_file(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+    """``(arrays, meta)`` of a checkpoint, or a ValueError naming the file and the fault.
+
+    Catches what a truncated or corrupted ``.npz`` raises (not a zip, a bad
+    CRC, a damaged array header) and a missing or unreadable ``meta``.
+    """
+    path = Path(path)
+    expected = "expected a checkpoint.npz written by vm3ac train"
+    try:
+        arrays = read_npz(path)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint") from None
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: truncated or corrupted ({_fault(e)}); {expected}") from None
+    if "meta" not in arrays:
+        raise ValueError(f"{path}: no 'meta' entry; {expected}")
+    try:
+        meta = from_json_array(arrays["meta"])
+    except ValueError as e:
+        raise ValueError(f"{path}: unreadable 'meta' entry ({_fault(e)}); {expected}") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise ValueError(f"{path}: its 'meta' has no 'config' object; {expected}")
+    return arrays, meta
+
+
+def _fault(e: BaseException) -> str:
+    text = re.sub(r"\s+", " ", str(e)).strip()
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+# -------------------------------------------------------------- Ctrl-C
+class Interrupted(Exception):
+    """Training stopped by Ctrl-C (SIGINT) at a step boundary, after a checkpoint."""
+
+    def __init__(self, message: str, step: int):
+        super().__init__(message)
+        self.step = step
+
+
+class DeferredInterrupt:
+    """While active, the first SIGINT only sets :attr:`requested`; a second one interrupts.
+
+    The training loop polls :attr:`requested` between steps, so a Ctrl-C is
+    taken where the run's state is consistent and a checkpoint is exact.
+    Outside the main thread (where signal handlers cannot be set) it does
+    nothing and SIGINT behaves as usual.
+    """
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+        self._active = False
+
+    def _handler(self, signum, frame) -> None:
+        if self.requested:  # a second Ctrl-C: stop now, without a new checkpoint
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> DeferredInterrupt:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+            self._active = True
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._active:
+            signal.signal(signal.SIGINT, self._previous)
+            self._active = False
