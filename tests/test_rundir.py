@@ -13,9 +13,9 @@ import pytest
 
 from vm3ac_ref import rundir
 from vm3ac_ref.algorithms import algorithm_for, resolve_config
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import ReplayBuffer
 from vm3ac_ref.io import json_array, write_json, write_npz
-from vm3ac_ref.networks import Dims
 
 DIMS = Dims(n_agents=3, obs_dim=18, act_dim=2, x_dim=30)  # cn3's
 # A child process has this long to take the lock and say so.
@@ -308,3 +308,70 @@ def test_the_first_ctrl_c_is_deferred_and_a_second_interrupts():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is before
+
+
+# ------------------------------------------------------- the writer's session
+def test_writing_creates_locks_cleans_and_removes_a_directory_left_empty(tmp_path):
+    out = tmp_path / "new" / "run"
+    with pytest.raises(RuntimeError, match="env failed"):
+        with rundir.writing(out, create=True) as lock:
+            assert lock.held and (out / rundir.LOCK).exists()
+            raise RuntimeError("env failed")
+    assert not out.exists()  # created here, nothing written: removed again
+    out.mkdir(parents=True)
+    (out / ".config.json.zz.tmp").write_text("{")
+    with rundir.writing(out, create=False):
+        assert sorted(p.name for p in out.iterdir()) == [rundir.LOCK]
+        (out / "config.json").write_text("{}")
+    assert sorted(p.name for p in out.iterdir()) == ["config.json"]  # kept: it existed
+    with pytest.raises(ValueError, match="missing: no such run directory"):
+        with rundir.writing(tmp_path / "missing", create=False):
+            pass
+
+
+def test_check_new_run_allows_empty_and_an_identical_start_only(tmp_path):
+    new = resolve_config("cn3", "vm3ac").to_dict()
+    rundir.check_new_run(tmp_path, new)  # empty
+    write_json(tmp_path / "config.json", {**new, "seed": 0, "version": "x"})
+    (tmp_path / "evals.csv").write_text("step\n0\n")
+    rundir.check_new_run(tmp_path, new)  # the same start, no checkpoint: a restart
+    assert not (tmp_path / "evals.csv").exists()
+    other = resolve_config("cn3", "vm3ac", {"lr": 0.01}).to_dict()
+    with pytest.raises(ValueError, match=r"start of another run .* differs in algo.lr"):
+        rundir.check_new_run(tmp_path, other)
+    longer = resolve_config("cn3", "vm3ac", {"total_steps": 7}).to_dict()
+    rundir.check_new_run(tmp_path, longer)  # only the budget differs: fine
+    write_npz(
+        tmp_path / "checkpoint.npz", {"meta": json_array({"config": {"train": new["train"]}})}
+    )
+    with pytest.raises(ValueError, match=rf"continue it with `vm3ac train --resume {tmp_path}`"):
+        rundir.check_new_run(tmp_path, new)
+    (tmp_path / "mine.txt").write_text("x")
+    (tmp_path / "checkpoint.npz").unlink()
+    (tmp_path / "config.json").unlink()
+    with pytest.raises(
+        ValueError, match=r"not empty and not a run directory \(it holds mine.txt\)"
+    ):
+        rundir.check_new_run(tmp_path, new)
+
+
+def test_messages_give_commands_that_name_an_untrusted_env(tmp_path):
+    assert (
+        rundir.resume_command(tmp_path / "a b", "cn3") == f"vm3ac train --resume '{tmp_path}/a b'"
+    )
+    assert rundir.resume_command("r", "m:f").endswith("--resume r --env m:f")
+    e = rundir.interrupted(12, "r", "cn3")
+    assert e.step == 12 and "at step 12; checkpoint written to r/checkpoint.npz" in str(e)
+    assert "`vm3ac train --resume r`" in str(e)
+    assert "no checkpoint.npz" in rundir.no_checkpoint_message(tmp_path)
+    (tmp_path / "config.json").write_text("{}")
+    assert "start it again with `vm3ac train --out" in rundir.no_checkpoint_message(tmp_path)
+
+
+def test_read_checkpoint_meta_reads_only_meta(tmp_path):
+    path = tmp_path / rundir.CHECKPOINT
+    valid_checkpoint(path)
+    assert rundir.read_checkpoint_meta(path)["step"] == 0
+    path.write_bytes(path.read_bytes()[:50])
+    with pytest.raises(ValueError, match="truncated or corrupted"):
+        rundir.read_checkpoint_meta(path)

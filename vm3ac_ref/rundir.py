@@ -3,12 +3,15 @@
 A run directory holds ``config.json``, ``checkpoint.npz`` and ``evals.csv``
 (written atomically by :mod:`vm3ac_ref.io`, D-90) and, while a process
 trains in it, the lock file ``.lock``.  This module has the mechanisms the
-training entry points use before they build anything (D-173..D-176):
+training entry points use before they build anything (D-180..D-184):
+
+- :class:`writing`: the session of a writer (directory, lock, temporaries);
+- :func:`check_new_run`: where a new run may start (D-181);
 
 - :class:`RunLock`: an exclusive ``fcntl.flock`` on ``.lock`` for as long as
   a process trains in the directory, the holder's PID written in the file;
   a second writer gets :class:`RunDirLocked` naming that PID, and the lock of
-  a process that died (``kill -9``) is free, so it is taken over (D-173);
+  a process that died (``kill -9``) is free, so it is taken over (D-180);
 - :func:`classify`: ``absent``, ``empty``, ``run`` or ``not-a-run``;
 - :func:`prepare_run_dir`: ``--out`` that is a file, lies under a file or
   cannot be written is a ValueError before any environment is built;
@@ -16,9 +19,9 @@ training entry points use before they build anything (D-173..D-176):
   run files') temporaries a killed write left behind;
 - :func:`config_differences` / :func:`check_resume_config`: an edited
   ``config.json``, or a checkpoint of another run copied in, is refused
-  naming the fields that differ (D-175);
+  naming the fields that differ (D-182);
 - :func:`check_env_trusted`: a ``module:attr`` environment read from a file
-  is imported only when the caller names it again (D-176);
+  is imported only when the caller names it again (D-183);
 - :func:`memory_estimate` / :func:`check_memory`: what a configuration needs
   (buffer + networks + a batch) against the memory available;
 - :func:`read_checkpoint_file`: a truncated or corrupted ``checkpoint.npz``
@@ -29,11 +32,13 @@ training entry points use before they build anything (D-173..D-176):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
 import re
+import shlex
 import signal
 import socket
 import sys
@@ -120,7 +125,7 @@ def describe_holder(holder: dict | None) -> str:
 
 
 class RunLock:
-    """Exclusive lock of one run directory (D-173): ``fcntl.flock`` on ``<dir>/.lock``.
+    """Exclusive lock of one run directory (D-180): ``fcntl.flock`` on ``<dir>/.lock``.
 
     The kernel drops a ``flock`` when its holder exits, however it exits
     (``kill -9`` included), so a lock is stale exactly when ``flock``
@@ -320,6 +325,91 @@ def remove_stale_temporaries(directory: str | os.PathLike, lock: RunLock) -> lis
     return removed
 
 
+@contextlib.contextmanager
+def writing(directory: str | os.PathLike, create: bool):
+    """The session of a writer: directory ready, lock held, stale temporaries removed.
+
+    ``create``: make the directory (and parents) if needed (:func:`prepare_run_dir`),
+    else it must exist.  The lock (D-180) is taken before anything in the
+    directory is looked at and held until the block ends; then it is
+    released, and a directory created here and left empty (the session
+    failed before writing anything) is removed again.  Yields the RunLock.
+    """
+    d = Path(directory)
+    if create:
+        created = prepare_run_dir(d)
+    elif not d.is_dir():
+        raise ValueError(f"{d}: no such run directory")
+    else:
+        created = False
+    lock = lock_run_dir(d)
+    try:
+        remove_stale_temporaries(d, lock)  # under the lock: no writer is using them
+        yield lock
+    finally:
+        lock.release()
+        if created and not any(d.iterdir()):
+            d.rmdir()
+
+
+def resume_command(directory: str | os.PathLike, env_name: str | None) -> str:
+    """The command that continues the run in ``directory`` (``--env`` when it must be given)."""
+    command = f"vm3ac train --resume {shlex.quote(str(directory))}"
+    if env_name is not None and imports_code(env_name):
+        command += f" --env {shlex.quote(env_name)}"  # D-183
+    return command
+
+
+def check_new_run(directory: str | os.PathLike, new: Mapping) -> None:
+    """ValueError unless a new run with config ``new`` (``RunConfig.to_dict()``) may start here.
+
+    Under the lock (D-181): an empty directory is fine; so is one with only
+    the ``config.json`` (and ``evals.csv``) of an identical configuration
+    but no checkpoint, the trace of a run that died before its first
+    checkpoint (its ``evals.csv`` is removed: the restart writes it again).
+    A run with a checkpoint, a different configuration, or a directory with
+    other files is refused, with the command that does work.
+    """
+    d = Path(directory)
+    kind = classify(d)
+    if kind == NOT_A_RUN:
+        names = sorted(p.name for p in d.iterdir())
+        shown = ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+        raise ValueError(
+            f"{d}: not empty and not a run directory (it holds {shown}); "
+            f"choose a new or empty --out"
+        )
+    if kind != RUN:
+        return
+    if (d / CHECKPOINT).exists():
+        env = read_checkpoint_meta(d / CHECKPOINT)["config"].get("train", {}).get("env")
+        raise ValueError(
+            f"{d} holds a run (its {CHECKPOINT} exists); continue it with "
+            f"`{resume_command(d, env)}`, or choose another --out"
+        )
+    doc = read_config_file(d / CONFIG)
+    diffs = config_differences({k: doc.get(k) for k in ("algo", "train")}, new)
+    if diffs:
+        raise ValueError(
+            f"{d} holds the start of another run ({CONFIG}, no {CHECKPOINT}) that differs in "
+            f"{', '.join(diffs)} (config.json vs this one); start that run with the "
+            f"configuration of its {CONFIG}, or choose another --out"
+        )
+    (d / EVALS).unlink(missing_ok=True)  # D-181: the restart reproduces it
+
+
+def no_checkpoint_message(directory: str | os.PathLike) -> str:
+    """Why ``directory`` cannot be resumed or evaluated, and what works instead."""
+    d = Path(directory)
+    if (d / CONFIG).is_file():
+        return (
+            f"{d} has a {CONFIG} but no {CHECKPOINT}: nothing to resume or evaluate (the run "
+            f"stopped before its first checkpoint); start it again with `vm3ac train --out "
+            f"{shlex.quote(str(d))}` and the same configuration as its {CONFIG}"
+        )
+    return f"{d}: no {CHECKPOINT}; expected a run directory written by vm3ac train"
+
+
 # ---------------------------------------------------------- config comparison
 def flatten(doc: Mapping, prefix: str = "") -> dict[str, object]:
     """``{"algo": {"lr": 1}}`` -> ``{"algo.lr": 1}`` (lists kept as values)."""
@@ -359,7 +449,7 @@ def _same(a, b) -> bool:
 
 
 def check_resume_config(run_dir: str | os.PathLike, saved: Mapping) -> None:
-    """ValueError unless ``config.json`` agrees with the checkpoint's config ``saved`` (D-175).
+    """ValueError unless ``config.json`` agrees with the checkpoint's config ``saved`` (D-182).
 
     ``saved`` is ``RunConfig.to_dict()`` of the checkpoint.  Every field but
     ``train.total_steps`` must agree, and config.json's ``seed`` must equal
@@ -402,7 +492,7 @@ def imports_code(env_name: str) -> bool:
 
 
 def check_env_trusted(saved: str, given: str | None, trust: bool, source) -> None:
-    """ValueError unless the environment ``saved``, read from file ``source``, may be built (D-176).
+    """ValueError unless the environment ``saved``, read from file ``source``, may be built (D-183).
 
     A registry or PettingZoo name is always fine.  A ``module:attr`` name
     would import ``module`` and call ``attr``: only when the caller gives the
@@ -557,6 +647,25 @@ def read_checkpoint_file(path: str | os.PathLike) -> tuple[dict[str, np.ndarray]
     return arrays, meta
 
 
+def read_checkpoint_meta(path: str | os.PathLike) -> dict:
+    """Only the ``meta`` of a checkpoint (the arrays are not read), or a ValueError."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            entry = data["meta"]
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint") from None
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: truncated or corrupted ({_fault(e)})") from None
+    try:
+        meta = from_json_array(entry)
+    except ValueError as e:
+        raise ValueError(f"{path}: unreadable 'meta' entry ({_fault(e)})") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
+        raise ValueError(f"{path}: its 'meta' has no 'config' object")
+    return meta
+
+
 def _fault(e: BaseException) -> str:
     text = re.sub(r"\s+", " ", str(e)).strip()
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
@@ -569,6 +678,16 @@ class Interrupted(Exception):
     def __init__(self, message: str, step: int):
         super().__init__(message)
         self.step = step
+
+
+def interrupted(step: int, directory: str | os.PathLike, env_name: str | None) -> Interrupted:
+    """The :class:`Interrupted` raised once the checkpoint at ``step`` is written."""
+    d = Path(directory)
+    return Interrupted(
+        f"interrupted (Ctrl-C) at step {step}; checkpoint written to {d / CHECKPOINT}; "
+        f"continue with `{resume_command(d, env_name)}`",
+        step,
+    )
 
 
 class DeferredInterrupt:
