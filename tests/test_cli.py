@@ -57,7 +57,7 @@ def test_train_writes_the_resolved_config_and_evaluation_rows(tmp_path):
     assert doc["algo"]["batch_size"] == 8 and doc["train"]["warmup_steps"] == 10
     header, rows = read_csv(out / "evals.csv")
     assert header[:4] == ["step", "wall_time", "return_mean", "return_std"]
-    assert rows[:, 0].tolist() == [20, 40]
+    assert rows[:, 0].tolist() == [0, 20, 40]  # step 0 first (D-173)
     assert checkpoint_step(out) == 40
 
 
@@ -116,7 +116,10 @@ def test_unknown_algorithm_is_refused_by_the_parser(tmp_path, capsys):
 
 
 def test_a_nan_reward_exits_1_naming_quantity_step_and_agent(tmp_path, capsys):
-    args = train_args(tmp_path / "r", env=NAN_GAME, extra=["--set", "checkpoint_every=3"])
+    # the step-0 evaluation (1 episode, mean and sampled action) takes 6 steps of the
+    # evaluation env, whose 8th step (the bad one) is never reached
+    extra = ["--set", "checkpoint_every=3", "eval_episodes=1"]
+    args = train_args(tmp_path / "r", env=NAN_GAME, extra=extra)
     assert cli.main(args) == cli.EXIT_STOPPED
     err = capsys.readouterr().err
     assert "non-finite reward at step 8, agent 'agent_1'" in err
@@ -172,7 +175,7 @@ def test_evaluate_prints_one_json_line_per_mode(tmp_path, capsys):
     assert cli.main(["evaluate", str(out)]) == 0
     default = json.loads(capsys.readouterr().out)
     _, rows = read_csv(out / "evals.csv")
-    assert default["step"] == 40 and default["phase"] == 1
+    assert default["step"] == 40 and default["eval_seed"] == 0
     assert default["return_mean"] == rows[-1, 2]  # the last in-training evaluation, reproduced
     modes = ["zero", "shared_seed", "independent"]
     assert cli.main(["evaluate", str(out), "--episodes", "3", "--exec-z", *modes]) == 0
@@ -205,7 +208,8 @@ def test_python_dash_m_runs_the_cli():
 def fake_run(directory, algo, steps, returns):
     directory.mkdir()
     write_json(directory / "config.json", resolve_config("cn3", algo).to_dict())
-    rows = [[s, 0.0, r, 0.0, *[np.nan] * 5] for s, r in zip(steps, returns, strict=True)]
+    rest = [np.nan] * (len(T.EVAL_HEADER) - 4)
+    rows = [[s, 0.0, r, 0.0, *rest] for s, r in zip(steps, returns, strict=True)]
     write_csv(directory / "evals.csv", T.EVAL_HEADER, rows)
     return directory
 

@@ -7,7 +7,7 @@ import pytest
 from threadpoolctl import threadpool_info
 
 import vm3ac_ref
-from tests.coordination_game import ProductGame
+from tests.product_game import ProductGame
 from vm3ac_ref import algorithms, maven
 from vm3ac_ref import train as T
 from vm3ac_ref.config import ALGOS, PAPER_PRESETS, resolve_config
@@ -15,7 +15,7 @@ from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.io import from_json_array, read_csv, read_json, read_npz
 from vm3ac_ref.nn import mlp_forward
 
-PRODUCT = "tests.coordination_game:parallel_env"
+PRODUCT = "tests.product_game:parallel_env"
 # Tiny networks and short schedules: a step of every test run costs ~1 ms.
 TINY = {"hidden": "16,16", "batch_size": 32, "warmup_steps": 50, "buffer_size": 10_000}
 # Learning test: the trained return must exceed the random policy's by this
@@ -141,13 +141,15 @@ def test_evals_rows_hold_mean_losses_since_the_previous_row(tmp_path, monkeypatc
     T.train(cfg, tmp_path / "r")
     header, rows = read_csv(tmp_path / "r" / T.EVALS)
     assert tuple(header) == T.EVAL_HEADER
-    assert rows[:, 0].tolist() == [10, 20, 30, 40]
-    assert np.all(np.isnan(rows[0, 4:]))  # no update before the first row
+    assert rows[:, 0].tolist() == [0, 10, 20, 30, 40]  # step 0 first (D-173)
+    first_loss = header.index(T.LOSS_KEYS[0])
+    assert np.all(np.isnan(rows[:2, first_loss:]))  # no update before step 15
     # update k (0-based) happens at env step 15 + k; rows collect steps (10j, 10(j+1)]
-    for j, step in enumerate([20, 30, 40], start=1):
+    for j, step in enumerate([20, 30, 40], start=2):
         infos = [info for k, info in seen if step - 10 < 15 + k <= step]
         for c, key in enumerate(T.LOSS_KEYS):
-            assert rows[j, 4 + c] == pytest.approx(np.mean([i[key] for i in infos]), rel=1e-12)
+            expected = np.mean([i[key] for i in infos])
+            assert rows[j, first_loss + c] == pytest.approx(expected, rel=1e-12)
 
 
 def test_config_json_holds_the_resolved_config_seed_and_version(tmp_path):
@@ -231,7 +233,9 @@ def test_resume_validates_before_work(tmp_path):
 
 # ---------------------------------------------------------------- failures
 def test_nan_reward_stops_training_and_keeps_the_last_good_checkpoint(tmp_path):
-    over = {"warmup_steps": 2, "checkpoint_every": 3, "eval_every": 1000}
+    # the step-0 evaluation (1 episode, mean and sampled action) takes 6 steps of the
+    # evaluation env, whose 8th step (the bad one) is never reached
+    over = {"warmup_steps": 2, "checkpoint_every": 3, "eval_every": 1000, "eval_episodes": 1}
     factory = product_factory(horizon=3, bad_reward_at=8, bad_agent=1)
     with pytest.raises(FloatingPointError) as err:
         T.train(tiny(PRODUCT, total_steps=20, **over), tmp_path / "bad", factory)
@@ -283,8 +287,8 @@ def test_an_existing_run_is_never_overwritten(tmp_path):
 def test_evaluating_the_checkpoint_reproduces_the_last_evaluation_row(tmp_path):
     T.train(tiny("cn3", total_steps=100, eval_every=50, eval_episodes=2), tmp_path / "r")
     _, rows = read_csv(tmp_path / "r" / T.EVALS)
-    saved, res, phase = T.evaluate_saved(tmp_path / "r")
-    assert (saved.step, phase) == (100, 1)
+    saved, res, eval_seed = T.evaluate_saved(tmp_path / "r")
+    assert (saved.step, eval_seed) == (100, 0)
     assert res.mean == rows[-1, 2] and res.std == rows[-1, 3]
 
 
@@ -333,8 +337,9 @@ def test_baseline_runs_are_deterministic_and_resume_bitwise(tmp_path, algo):
     assert_same_checkpoint(tmp_path / "full", tmp_path / "half")
     with pytest.raises(AssertionError):
         assert_same_checkpoint(tmp_path / "full", tmp_path / "other")
-    _, rows = read_csv(tmp_path / "full" / T.EVALS)
-    assert np.all(np.isfinite(rows[:, 4:]))  # every loss key is logged once updates run
+    header, rows = read_csv(tmp_path / "full" / T.EVALS)
+    losses = rows[1:, header.index(T.LOSS_KEYS[0]) :]  # after the step-0 row (D-173)
+    assert np.all(np.isfinite(losses))  # every loss key is logged once updates run
 
 
 def test_maven_latent_is_drawn_once_per_episode_and_fed_at_every_step(tmp_path):
@@ -406,9 +411,9 @@ def test_algorithms_without_an_episode_latent_store_none(tmp_path):
 def assert_beats_random_and_untrained(cfg, run, episodes):
     """Trained return > the random and the untrained policy's by MARGIN_SE, and > 0.5."""
     env = ArrayEnv(ProductGame())
-    trained = T.evaluate_actor(cfg, run.dims, run.state.params, env, 0).returns
+    trained = T.evaluate_actor(cfg, run.dims, run.state.params, env, 0)["sample"].returns
     untrained_state = T.new_run(cfg, run.dims).state
-    untrained = T.evaluate_actor(cfg, run.dims, untrained_state.params, env, 0).returns
+    untrained = T.evaluate_actor(cfg, run.dims, untrained_state.params, env, 0)["sample"].returns
     rng = np.random.default_rng(12345)
     random = []
     for _ in range(episodes):

@@ -5,8 +5,9 @@
     vm3ac train --env cn3 --algo vm3ac --steps 200000 --seed 0 --out runs/x \\
                 [--set field=value ...] [--quiet]
     vm3ac train --resume runs/x [--steps N] [--quiet]
+    vm3ac train --env mpe2:simple_spread_v4 --env-set continuous_actions=True N=3 ...
     vm3ac evaluate runs/x [--episodes M] [--exec-z zero shared_seed independent]
-                          [--eval-action sample|mean] [--phase K]
+                          [--eval-action sample|mean] [--eval-seed K]
     vm3ac plot runs/* --out curves.png [--title T]
     vm3ac golden export | compare ...   (vm3ac_ref.golden)
 
@@ -19,7 +20,11 @@ per flag: ``--set hidden=16,16 batch_size=32 --set warmup_steps=50``; a
 field the algorithm does not have (``z_dim`` for MADDPG) is an error
 (D-141).  Configuration errors exit with status 2 before any work; a training run stopped by a
 non-finite value exits with status 1.  ``evaluate`` prints one JSON object
-per execution mode on stdout.
+per execution mode on stdout; its ``return`` field says what a return is:
+the sum over the episode's steps of the mean reward over agents (D-92).
+``--env-set`` values are constructor arguments of the environment, read as
+Python literals (bool, int, float, None) or else kept as strings, stored in
+``config.json`` and used again by ``evaluate`` and ``--resume`` (D-174).
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ import json
 import sys
 
 from vm3ac_ref.config import ALGOS, resolve_config
-from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES
+from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES, RETURN_UNIT
 from vm3ac_ref.golden import add_golden_subparser, cmd_golden
 
 EXIT_CONFIG = 2
@@ -65,6 +70,15 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         help="a field of the algorithm's configuration or of TrainConfig",
     )
+    t.add_argument(
+        "--env-set",
+        nargs="+",
+        action="extend",
+        metavar="NAME=VALUE",
+        default=[],
+        dest="env_set",
+        help="an environment constructor argument (a Python literal or a string), stored",
+    )
     t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
     t.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     e = sub.add_parser("evaluate", help="evaluate a run's checkpoint (decentralized execution)")
@@ -72,7 +86,12 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--episodes", type=int)
     e.add_argument("--exec-z", nargs="+", choices=EXEC_Z_MODES, dest="exec_z")
     e.add_argument("--eval-action", choices=EVAL_ACTIONS, dest="eval_action")
-    e.add_argument("--phase", type=int, help="evaluation number whose seeds to use")
+    e.add_argument(
+        "--eval-seed",
+        type=int,
+        dest="eval_seed",
+        help="which set of evaluation starts (default: the run's eval_seed, as in evals.csv)",
+    )
     g = sub.add_parser("plot", help="learning curves with 95%% t-bands across seeds")
     g.add_argument("run_dirs", nargs="+")
     g.add_argument("--out", required=True, help="PNG file to write")
@@ -88,10 +107,10 @@ def cmd_train(args) -> int:
     progress = not args.quiet
     if args.resume:
         given = [f"--{k}" for k in ("env", "algo", "seed", "out") if getattr(args, k) is not None]
-        if given or args.set:
+        given += ["--set"] * bool(args.set) + ["--env-set"] * bool(args.env_set)
+        if given:
             raise ValueError(
-                f"--resume continues a run as configured; only --steps may change "
-                f"(got {given + ['--set'] * bool(args.set)})"
+                f"--resume continues a run as configured; only --steps may change (got {given})"
             )
         train.resume(args.resume, total_steps=args.steps, progress=progress)
         return 0
@@ -101,6 +120,8 @@ def cmd_train(args) -> int:
     overrides |= {
         k: v for k, v in (("total_steps", args.steps), ("seed", args.seed)) if v is not None
     }
+    if args.env_set:
+        overrides["env_kwargs"] = train.parse_env_sets(args.env_set)  # D-174
     config = resolve_config(args.env, args.algo or "vm3ac", overrides)
     train.train(config, args.out, progress=progress)
     return 0
@@ -111,19 +132,20 @@ def cmd_evaluate(args) -> int:
     from vm3ac_ref.train import evaluate_saved
 
     for mode in args.exec_z or [None]:
-        saved, res, phase = evaluate_saved(
-            args.run_dir, args.episodes, mode, args.eval_action, args.phase
+        saved, res, eval_seed = evaluate_saved(
+            args.run_dir, args.episodes, mode, args.eval_action, args.eval_seed
         )
         t = saved.config.train
         record = {
             "run": args.run_dir,
             "step": saved.step,
-            "phase": phase,
+            "eval_seed": eval_seed,
             "exec_z": mode or t.exec_z,
             "eval_action": args.eval_action or t.eval_action,
             "episodes": int(res.returns.size),
             "return_mean": res.mean,
             "return_std": res.std,
+            "return": RETURN_UNIT,
         }
         print(json.dumps(record))
     return 0

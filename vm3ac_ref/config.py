@@ -218,6 +218,15 @@ class TrainConfig:
         Environment steps between checkpoints (0 = only at the end).
     blas_threads : int
         BLAS threads during training (threadpoolctl); 1 by default (design.md).
+    eval_seed : int
+        Which fixed set of evaluation starts (reset seeds and the agents' own
+        seeds) every evaluation of the run uses: set ``eval_seed`` of the
+        run seed's evaluation stream, the same at every evaluation and for
+        every algorithm at the same run seed; 0 by default (D-173).
+    env_kwargs : dict
+        Keyword arguments of the environment's constructor (``--env-set``),
+        values bool, int, float, str or None; stored with the run so that
+        ``evaluate`` and ``--resume`` rebuild the same environment (D-174).
     """
 
     env: str = "cn3"
@@ -233,8 +242,11 @@ class TrainConfig:
     eval_action: str = "sample"
     checkpoint_every: int = 10_000
     blas_threads: int = 1
+    eval_seed: int = 0
+    env_kwargs: dict[str, bool | int | float | str | None] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "env_kwargs", _checked_env_kwargs(self.env_kwargs))
         _check_choices(self)
         _check_positive(
             self,
@@ -248,7 +260,29 @@ class TrainConfig:
                 "blas_threads",
             ),
         )
-        _check_positive(self, ("warmup_steps", "checkpoint_every", "seed"), strict=False)
+        _check_positive(
+            self, ("warmup_steps", "checkpoint_every", "seed", "eval_seed"), strict=False
+        )
+
+
+ENV_KWARG_TYPES = (bool, int, float, str, type(None))
+
+
+def _checked_env_kwargs(values) -> dict:
+    """A copy of ``values`` as a dict of identifier keys and scalar values, or ValueError."""
+    if not isinstance(values, Mapping):
+        raise ValueError(f"TrainConfig.env_kwargs: expected a mapping, got {type(values).__name__}")
+    out = {}
+    for key, value in values.items():
+        if not isinstance(key, str) or not key.isidentifier():
+            raise ValueError(f"TrainConfig.env_kwargs: expected identifier keys, got {key!r}")
+        if not isinstance(value, ENV_KWARG_TYPES):
+            raise ValueError(
+                f"TrainConfig.env_kwargs[{key!r}]: expected a bool, int, float, str or None, "
+                f"got {type(value).__name__} {value!r}"
+            )
+        out[key] = value
+    return out
 
 
 def config_class(algo: str) -> type:
@@ -333,6 +367,10 @@ def _coerce(owner: str, name: str, value, hint):
             if not isinstance(value, str):
                 raise ValueError(value)
             return value
+        if typing.get_origin(hint) is dict:
+            if not isinstance(value, Mapping):
+                raise ValueError(value)
+            return dict(value)
         if typing.get_origin(hint) is tuple:
             if isinstance(value, str):
                 value = [v for v in value.replace("(", "").replace(")", "").split(",") if v.strip()]

@@ -23,10 +23,14 @@ D-145); MADDPG's policy is deterministic and is executed as ``mu(o)``
 (D-146).
 
 Seeds of one execution phase (one evaluation) are a pure function of the
-run's evaluation stream and the phase number (decision D-93), so an
-evaluation is reproducible from the checkpoint alone and resuming a run
-needs no evaluation state.  The return of an episode is the sum over its
-steps of the mean reward over agents (the y-axis of Fig. 3, D-92).
+run's evaluation stream and a key (decision D-93), so an evaluation is
+reproducible from the checkpoint alone and resuming a run needs no
+evaluation state.  Training evaluates every time with the same key, the
+run's ``eval_seed`` (D-173): the same starts and the same agents' seeds at
+every evaluation, for every algorithm at the same run seed, and with the
+mean action and the sampled action alike (:func:`evaluate_actions`).  The
+return of an episode is the sum over its steps of the mean reward over
+agents (the y-axis of Fig. 3, D-92).
 """
 
 from __future__ import annotations
@@ -37,11 +41,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from vm3ac_ref.algorithms import NO_LATENT, algorithm_for
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.networks import Dims
 
 EXEC_Z_MODES = ("zero", "shared_seed", "independent")
 EVAL_ACTIONS = ("sample", "mean")
+# What a return is (D-92), said wherever a return is reported.
+RETURN_UNIT = "sum over the episode's steps of the mean reward over agents (D-92)"
 # Environment reset seeds are drawn in [0, ENV_SEED_HIGH): every gymnasium /
 # PettingZoo seeding routine accepts a non-negative 31-bit integer.
 ENV_SEED_HIGH = 2**31 - 1
@@ -252,3 +258,31 @@ def evaluate_policy(
     returns = np.array([r for r, _ in out], dtype=np.float64)  # (M,)
     lengths = np.array([t for _, t in out], dtype=np.int64)  # (M,)
     return EvalResult(returns=returns, lengths=lengths)
+
+
+def evaluate_actions(
+    env,
+    actor: FlatParams,
+    cfg,
+    dims: Dims,
+    seeds: ExecutionSeeds,
+    episodes: int,
+    exec_z: str = "zero",
+    params: Mapping[str, FlatParams] | None = None,
+) -> dict[str, EvalResult]:
+    """:func:`evaluate_policy` with each action of ``EVAL_ACTIONS``, from the same ``seeds``.
+
+    Both executions start from the same reset seeds and build the same
+    agents' generators, so they differ only in how the action is taken
+    (D-173).  A deterministic policy (MADDPG, D-146) acts the same way in
+    both, so it is executed once and its result reported for both.
+    """
+    run = {a: None for a in EVAL_ACTIONS}
+    for action in EVAL_ACTIONS:
+        if algorithm_for(cfg).deterministic_policy and action != EVAL_ACTIONS[0]:
+            run[action] = run[EVAL_ACTIONS[0]]  # D-146: mu(o) either way
+            continue
+        run[action] = evaluate_policy(
+            env, actor, cfg, dims, seeds, episodes, exec_z, action, params=params
+        )
+    return run

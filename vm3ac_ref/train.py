@@ -16,9 +16,10 @@ Per environment step (decision D-64 for the schedule):
 5. at an episode end, ``polyak_targets`` when ``target_update = "per_episode"``
    (Algorithm 1's placement, D-96), then ``on_episode_end`` (MAVEN's
    learned latent policy, D-144);
-6. every ``eval_every`` steps, decentralized execution
-   (:mod:`vm3ac_ref.evaluate`); every ``checkpoint_every`` steps and at the
-   end, a checkpoint.
+6. at step 0 and every ``eval_every`` steps, decentralized execution
+   (:mod:`vm3ac_ref.evaluate`) from the run's fixed evaluation starts
+   (``eval_seed``, D-173), with the mean action and the sampled action;
+   every ``checkpoint_every`` steps and at the end, a checkpoint.
 
 The algorithm (``config.algo.algo``) is a record of
 :mod:`vm3ac_ref.algorithms`: its module's ``init_state``, ``sample_noise``,
@@ -41,6 +42,7 @@ checkpoint written before it is left as it was.
 
 from __future__ import annotations
 
+import ast
 import ctypes
 import dataclasses
 import os
@@ -61,9 +63,10 @@ from vm3ac_ref.config import RunConfig
 from vm3ac_ref.envs.registry import env_names, make_array_env
 from vm3ac_ref.evaluate import (
     ENV_SEED_HIGH,
+    EVAL_ACTIONS,
     EvalResult,
     child_seed,
-    evaluate_policy,
+    evaluate_actions,
     execution_seeds,
     raise_if_nonfinite,
 )
@@ -85,12 +88,16 @@ STREAMS = ("env", "explore", "latent", "replay", "init", "eval", "update")
 # eval is a pure function of the evaluation number, D-93).
 GENERATOR_STREAMS = ("env", "explore", "latent", "replay", "update")
 LOSS_KEYS = ("loss_v", "loss_q", "loss_actor", "entropy", "log_q")
-EVAL_HEADER = ("step", "wall_time", "return_mean", "return_std", *LOSS_KEYS)
+# return_mean/return_std: the configured eval_action; then each action explicitly (D-173).
+EVAL_COLUMNS = {"mean": "mean_action", "sample": "sampled"}  # eval_action -> column prefix
+EVAL_RETURNS = tuple(f"{c}_return_{m}" for c in EVAL_COLUMNS.values() for m in ("mean", "std"))
+EVAL_HEADER = ("step", "wall_time", "return_mean", "return_std", *EVAL_RETURNS, *LOSS_KEYS)
 CHECKPOINT = "checkpoint.npz"
 CONFIG = "config.json"
 EVALS = "evals.csv"
 # 2: the buffer's episode latent, the episode's x_0, latent and return (D-143, D-147).
-CHECKPOINT_FORMAT = 2
+# 3: evaluation rows with both actions' returns (D-173).
+CHECKPOINT_FORMAT = 3
 # Minimum seconds between two progress lines on stderr.
 PROGRESS_INTERVAL = 5.0
 # D-152: opt-in allocator tuning; glibc's mallopt options (malloc.h) and values.
@@ -110,8 +117,35 @@ def stream_seed(seed: int, name: str) -> np.random.SeedSequence:
 
 
 def default_env_factory(config: RunConfig):
-    """``make_array_env(config.train.env)`` from the environment registry."""
-    return make_array_env(config.train.env)
+    """``make_array_env(config.train.env, **config.train.env_kwargs)`` (registry, D-174)."""
+    return make_array_env(config.train.env, **config.train.env_kwargs)
+
+
+def parse_env_sets(pairs: list[str] | None) -> dict[str, bool | int | float | str | None]:
+    """``--env-set`` pairs -> constructor keyword arguments (D-174).
+
+    ``["continuous_actions=True", "N=3", "mode=fast"]`` ->
+    ``{"continuous_actions": True, "N": 3, "mode": "fast"}``: a value is read
+    as a Python literal (``ast.literal_eval``) when it is a bool, int,
+    float or None literal, else kept as the string itself; later pairs win.
+    """
+    out: dict[str, bool | int | float | str | None] = {}
+    for pair in pairs or []:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--env-set {pair!r}: expected name=value with an identifier name")
+        try:
+            value = ast.literal_eval(text.strip())
+        except (ValueError, SyntaxError):
+            value = text.strip()
+        if not isinstance(value, bool | int | float | str | None):
+            raise ValueError(
+                f"--env-set {pair!r}: expected a bool, int, float, str or None value, "
+                f"got {type(value).__name__}"
+            )
+        out[key] = value
+    return out
 
 
 def check_env_name(name: str) -> None:
@@ -317,21 +351,24 @@ def evaluate_actor(
     dims: Dims,
     params,
     env,
-    phase: int,
+    eval_seed: int | None = None,
     episodes: int | None = None,
     exec_z: str | None = None,
-    eval_action: str | None = None,
-) -> EvalResult:
-    """Decentralized execution of ``params["actor"]`` as evaluation number ``phase`` (D-93).
+) -> dict[str, EvalResult]:
+    """Decentralized execution of ``params["actor"]`` from evaluation starts ``eval_seed``.
 
-    ``params`` is the state's ``params`` (MAVEN's learned episode latent
-    reads ``params["latent"]``, D-145).  ``episodes``, ``exec_z`` and
-    ``eval_action`` default to the run's ``eval_episodes``, ``exec_z`` and
-    ``eval_action``.
+    One result per action of ``EVAL_ACTIONS`` (``"mean"``, ``"sample"``),
+    both from the same starts and agents' seeds (D-173).  The seeds are
+    those of key ``eval_seed`` of the run seed's evaluation stream (D-93);
+    ``eval_seed``, ``episodes`` and ``exec_z`` default to the run's
+    ``eval_seed``, ``eval_episodes`` and ``exec_z``.  ``params`` is the
+    state's ``params`` (MAVEN's learned episode latent reads
+    ``params["latent"]``, D-145).
     """
     t = config.train
-    seeds = execution_seeds(stream_seed(t.seed, "eval"), phase, dims.n_agents)
-    return evaluate_policy(
+    key = t.eval_seed if eval_seed is None else int(eval_seed)
+    seeds = execution_seeds(stream_seed(t.seed, "eval"), key, dims.n_agents)
+    return evaluate_actions(
         env,
         params["actor"],
         config.algo,
@@ -339,20 +376,25 @@ def evaluate_actor(
         seeds,
         t.eval_episodes if episodes is None else episodes,
         exec_z or t.exec_z,
-        eval_action or t.eval_action,
         params=params,
     )
 
 
-def record_evaluation(run: Run, env, out: Path) -> None:
-    """Evaluate, append a row (mean losses since the last row) and rewrite evals.csv."""
-    phase = len(run.evals)  # evaluation k is execution phase k (D-93)
-    res = evaluate_actor(run.config, run.dims, run.state.params, env, phase)
+def evaluation_row(run: Run, results: dict[str, EvalResult]) -> list[float]:
+    """One evals.csv row (``EVAL_HEADER``): returns, then the mean losses since the last row."""
     if run.loss_count:
         losses = run.loss_sums / run.loss_count  # (5,) means since the previous row
     else:
         losses = np.full(len(LOSS_KEYS), np.nan)  # no gradient step yet (D-97)
-    run.evals.append([run.step, run.wall_time, res.mean, res.std, *losses.tolist()])
+    chosen = results[run.config.train.eval_action]
+    both = [v for a in EVAL_COLUMNS for v in (results[a].mean, results[a].std)]
+    return [run.step, run.wall_time, chosen.mean, chosen.std, *both, *losses.tolist()]
+
+
+def record_evaluation(run: Run, env, out: Path) -> None:
+    """Evaluate, append a row (mean losses since the last row) and rewrite evals.csv."""
+    results = evaluate_actor(run.config, run.dims, run.state.params, env)  # D-173
+    run.evals.append(evaluation_row(run, results))
     run.loss_sums = np.zeros(len(LOSS_KEYS))
     run.loss_count = 0
     write_csv(out / EVALS, EVAL_HEADER, [[int(r[0]), *r[1:]] for r in run.evals])
@@ -500,14 +542,16 @@ def _duration(seconds: float) -> str:
 def run_loop(run: Run, env, eval_env, out: Path, progress: bool = False) -> Run:
     """Advance ``run`` to ``total_steps`` with evaluations and checkpoints (module docstring).
 
-    Evaluations happen at the multiples of ``eval_every`` only (D-97), so a
-    resumed run evaluates at the same steps, with the same seeds, as an
-    uninterrupted one.  A ``FloatingPointError`` is re-raised naming the
+    Evaluations happen at step 0 and at the multiples of ``eval_every``
+    only (D-97, D-173), so a resumed run evaluates at the same steps, with
+    the same seeds, as an uninterrupted one.  A ``FloatingPointError`` is re-raised naming the
     checkpoint that is kept.
     """
     t = run.config.train
     report = Progress(run, progress)
     try:
+        if run.step == 0 and not run.evals:
+            record_evaluation(run, eval_env, out)  # the untrained policy (D-173)
         while run.step < t.total_steps:
             advance(run, env)
             if run.step % t.eval_every == 0:  # D-97
@@ -678,18 +722,25 @@ def evaluate_saved(
     episodes: int | None = None,
     exec_z: str | None = None,
     eval_action: str | None = None,
-    phase: int | None = None,
+    eval_seed: int | None = None,
     env_factory: EnvFactory | None = None,
 ) -> tuple[SavedPolicy, EvalResult, int]:
-    """Evaluate the checkpoint of ``out_dir``: ``(policy, result, phase)``.
+    """Evaluate the checkpoint of ``out_dir``: ``(policy, result, eval_seed)``.
 
-    ``phase`` defaults to the number of the run's last evaluation, so with
-    the run's own settings the result reproduces the last row of evals.csv
-    when the checkpoint was written at that step (D-93).
+    ``eval_action`` and ``eval_seed`` default to the run's, so with the
+    run's own settings the result reproduces the last row of evals.csv when
+    the checkpoint was written at that step (D-93, D-173).  The environment
+    is built as the run's (its ``env`` and ``env_kwargs``, D-174) unless
+    ``env_factory`` is given.
     """
     saved = load_policy(out_dir)
-    if phase is None:
-        phase = max(saved.n_evals - 1, 0)
+    t = saved.config.train
+    key = t.eval_seed if eval_seed is None else int(eval_seed)
+    if key < 0:
+        raise ValueError(f"eval_seed: expected >= 0, got {key}")
+    action = eval_action or t.eval_action
+    if action not in EVAL_ACTIONS:
+        raise ValueError(f"eval_action: expected one of {EVAL_ACTIONS}, got {action!r}")
     factory = env_factory or default_env_factory
     with thread_limits(saved.config):
         env = factory(saved.config)
@@ -698,10 +749,9 @@ def evaluate_saved(
                 raise ValueError(
                     f"evaluate: environment dims {env_dims(env)} != saved {saved.dims}"
                 )
-            params = saved.state.params
-            res = evaluate_actor(
-                saved.config, saved.dims, params, env, phase, episodes, exec_z, eval_action
+            results = evaluate_actor(
+                saved.config, saved.dims, saved.state.params, env, key, episodes, exec_z
             )
         finally:
             env.close()
-    return saved, res, phase
+    return saved, results[action], key
