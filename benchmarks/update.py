@@ -40,7 +40,7 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from vm3ac_ref.config import resolve_config
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.networks import Batch, Dims
 from vm3ac_ref.optim import AdamConfig, adam_step
 from vm3ac_ref.train import tune_allocator

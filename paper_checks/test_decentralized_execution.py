@@ -19,7 +19,7 @@ coordination depends on the policy, not only on the training.
 import numpy as np
 from numpy.polynomial.hermite_e import hermegauss
 
-from tests.coordination_game import ProductGame
+from tests.product_game import ProductGame
 from vm3ac_ref import evaluate as E
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv

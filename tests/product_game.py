@@ -71,7 +71,7 @@ class ProductGame(ParallelEnv):
 
 
 def parallel_env(**kwargs) -> ProductGame:
-    """Factory for ``make_parallel_env("tests.coordination_game:parallel_env")``."""
+    """Factory for ``make_parallel_env("tests.product_game:parallel_env")``."""
     return ProductGame(**kwargs)
 
 

@@ -9,29 +9,28 @@ import pytest
 
 from vm3ac_ref import algorithms as G
 from vm3ac_ref import maddpg, maven, update
+from vm3ac_ref.algorithms import ALGOS, RunConfig, config_class, resolve_config
 from vm3ac_ref.config import (
-    ALGOS,
     PAPER_PRESETS,
     VM3AC_ALGOS,
-    RunConfig,
+    MADDPGConfig,
+    MAVENConfig,
     TrainConfig,
     VM3ACConfig,
-    config_class,
-    resolve_config,
 )
 
 # One non-default value per algorithm-specific field, for the JSON round trip.
 SPECIFIC = {
     "vm3ac": {"z_dim": 3, "mi_coef": "bound"},
     "maddpg": {"explore_sigma": 0.3, "policy_reg": 0.01},
-    "maven": {"n_latents": 4, "latent_policy": "learned"},
+    "maven": {"n_categories": 4, "latent_policy": "learned"},
 }
 
 
 def test_the_registry_covers_every_algorithm_with_its_module_and_class():
     assert tuple(G.ALGORITHMS) == ALGOS
     expected = {a: (update, VM3ACConfig) for a in VM3AC_ALGOS}
-    expected |= {"maddpg": (maddpg, maddpg.MADDPGConfig), "maven": (maven, maven.MAVENConfig)}
+    expected |= {"maddpg": (maddpg, MADDPGConfig), "maven": (maven, MAVENConfig)}
     for name, (module, kind) in expected.items():
         alg = G.algorithm_for(name)
         assert alg.name == name and alg.module is module and G.module_for(name) is module
@@ -60,8 +59,8 @@ def test_presets_give_each_algorithm_only_the_fields_it_has(env):
     preset = PAPER_PRESETS[env]
     vm3ac, mav, mad = (resolve_config(env, a).algo for a in ("vm3ac", "maven", "maddpg"))
     assert (vm3ac.beta, vm3ac.z_dim) == (preset["beta"], preset["z_dim"])
-    assert mav.beta == preset["beta"] and mav.n_latents == maven.MAVENConfig.n_latents
-    assert mad == maddpg.MADDPGConfig()
+    assert mav.beta == preset["beta"] and mav.n_categories == MAVENConfig.n_categories
+    assert mad == MADDPGConfig()
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -74,8 +73,8 @@ def test_run_config_round_trips_through_json(algo):
 
 
 def test_an_algo_override_selects_the_configuration_class():
-    cfg = resolve_config("cn3", "vm3ac", {"algo": "maven", "n_latents": 3})
-    assert isinstance(cfg.algo, maven.MAVENConfig) and cfg.algo.n_latents == 3
+    cfg = resolve_config("cn3", "vm3ac", {"algo": "maven", "n_categories": 3})
+    assert isinstance(cfg.algo, MAVENConfig) and cfg.algo.n_categories == 3
     assert cfg.algo.beta == PAPER_PRESETS["cn3"]["beta"]
 
 
@@ -101,7 +100,7 @@ def test_default_hooks_draw_a_fresh_gaussian_per_step_and_nothing_per_episode():
 
 
 def test_maddpg_steps_draw_no_latent_and_its_policy_is_deterministic():
-    cfg, alg = maddpg.MADDPGConfig(), G.algorithm_for("maddpg")
+    cfg, alg = MADDPGConfig(), G.algorithm_for("maddpg")
     rng, twin = np.random.default_rng(4), np.random.default_rng(4)
     assert alg.step_latent(rng, G.NO_LATENT, cfg).shape == (1, 0)
     assert rng.bit_generator.state == twin.bit_generator.state
@@ -109,7 +108,7 @@ def test_maddpg_steps_draw_no_latent_and_its_policy_is_deterministic():
 
 
 def test_maven_steps_feed_the_episode_one_hot_and_draw_nothing():
-    cfg, alg = maven.MAVENConfig(n_latents=3), G.algorithm_for("maven")
+    cfg, alg = MAVENConfig(n_categories=3), G.algorithm_for("maven")
     rng, twin = np.random.default_rng(4), np.random.default_rng(4)
     for k in range(3):
         assert np.array_equal(alg.step_latent(rng, k, cfg), np.eye(3)[[k]])

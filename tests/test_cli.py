@@ -11,11 +11,11 @@ from scipy import stats
 
 from vm3ac_ref import cli, plot
 from vm3ac_ref import train as T
-from vm3ac_ref.config import resolve_config
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.io import from_json_array, read_csv, read_json, read_npz, write_csv, write_json
 
-PRODUCT = "tests.coordination_game:parallel_env"
-NAN_GAME = "tests.coordination_game:nan_reward_game"
+PRODUCT = "tests.product_game:parallel_env"
+NAN_GAME = "tests.product_game:nan_reward_game"
 TINY_SETS = ["--set", "hidden=8", "batch_size=8", "--set", "warmup_steps=10", "eval_every=20"]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 # t_band against scipy.stats.t.interval: both are a handful of float operations.
@@ -136,7 +136,7 @@ def test_a_nan_reward_exits_1_naming_quantity_step_and_agent(tmp_path, capsys):
         ),
         ("maddpg", "beta=0.1", r"override 'beta': unknown field for MADDPGConfig"),
         ("maven", "z_dim=3", r"override 'z_dim': unknown field for MAVENConfig"),
-        ("maven", "n_latents=1", r"MAVENConfig.n_latents: expected an int >= 2, got 1"),
+        ("maven", "n_categories=1", r"MAVENConfig.n_categories: expected an int >= 2, got 1"),
         ("maven", "latent_policy=bandit", r"MAVENConfig.latent_policy: expected one of"),
         ("vm3ac", "explore_sigma=0.2", r"override 'explore_sigma': unknown field for VM3ACConfig"),
     ],

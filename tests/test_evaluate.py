@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tests.coordination_game import ProductGame
+from tests.product_game import ProductGame
 from vm3ac_ref import evaluate as E
 from vm3ac_ref import maddpg, maven
 from vm3ac_ref.config import VM3ACConfig
@@ -16,7 +16,7 @@ CFG = VM3ACConfig(hidden=(8,), z_dim=3)
 DIMS = Dims(n_agents=2, obs_dim=1, act_dim=1, x_dim=2)
 STREAM = np.random.SeedSequence(11, spawn_key=(5,))
 STEPS = 6
-MAVEN = maven.MAVENConfig(hidden=(8,), n_latents=3)
+MAVEN = maven.MAVENConfig(hidden=(8,), n_categories=3)
 MADDPG = maddpg.MADDPGConfig(hidden=(8,))
 
 

@@ -29,7 +29,7 @@ from scipy import special, stats
 
 from tests.gradcheck import GRAD_RTOL, grad_rel_errors
 from vm3ac_ref import golden
-from vm3ac_ref.config import resolve_config
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import actor_loss
 from vm3ac_ref.networks import Dims, Noise, q_input, scalar_forward, stack_input
@@ -531,7 +531,7 @@ def test_per_episode_training_trace_ends_where_the_loop_ends(tmp_path):
 # bitwise against train.train.
 BASE_SETS = {
     "maddpg": SMALL | {"policy_reg": 0.3},  # exercises the D-114 penalty term
-    "maven": SMALL | {"latent_policy": "learned", "mi_weight": 0.7, "n_latents": 3},
+    "maven": SMALL | {"latent_policy": "learned", "mi_weight": 0.7, "n_categories": 3},
 }
 LOSS_RTOL, LOSS_ATOL = 1e-10, 1e-13  # numpy forward vs the module: summation order only
 FD_MAX_COORDS = 64  # tensors above this size: 16 random directional derivatives (gradcheck)
@@ -608,7 +608,7 @@ def _maven_actor_numpy(g, actor, critic, cfg, a_sg=None) -> dict[str, np.ndarray
     """
     eps, z = g["noise/eps"], g["batch/latent"]
     n, b, a_dim = eps.shape
-    onehot = np.eye(cfg.n_latents)[z]
+    onehot = np.eye(cfg.n_categories)[z]
     pol_in = np.concatenate([g["batch/obs"], np.stack([onehot] * n)], -1)
     head = _mlp(actor, "policy", pol_in)
     lo, hi = cfg.log_std_min, cfg.log_std_max
@@ -638,7 +638,7 @@ def _maven_actor_numpy(g, actor, critic, cfg, a_sg=None) -> dict[str, np.ndarray
 def _maven_critic_numpy(g, critic, target, cfg, v_hat) -> dict[str, np.ndarray]:
     """MAVEN's V and Q losses (eq:practical_value, eq:loss_critic1/2 with z), plain numpy."""
     n = g["batch/rewards"].shape[0]
-    onehot = np.eye(cfg.n_latents)[g["batch/latent"]]
+    onehot = np.eye(cfg.n_categories)[g["batch/latent"]]
     out = {"value/v": _mlp(critic, "v", np.stack([np.concatenate([g["batch/x"], onehot], -1)] * n))}
     out["value/v"] = out["value/v"][..., 0]
     out["loss/v"] = 0.5 * ((out["value/v"] - v_hat) ** 2).mean(1)
@@ -799,7 +799,7 @@ def _widths(algo, cfg) -> dict[str, tuple[int, ...]]:
     N, O, A, X, h = DIMS.n_agents, DIMS.obs_dim, DIMS.act_dim, DIMS.x_dim, (16, 16)
     if algo == "maddpg":
         return {"policy": (O, *h, A), "q": (X + N * A, *h, 1)}
-    Kz = cfg.n_latents
+    Kz = cfg.n_categories
     return {
         "policy": (O + Kz, *h, 2 * A),
         "disc": (X + N * A, *h, Kz),
@@ -923,7 +923,7 @@ def test_baseline_recorded_acting_noise_reproduces_every_action(base_train):
         obs = trace.tensors[prefix + "obs"][:, None]
         if algo == "maven":
             z = trace.tensors[prefix + "explore/z"]
-            np.testing.assert_array_equal(z, np.eye(config.algo.n_latents)[[k]])
+            np.testing.assert_array_equal(z, np.eye(config.algo.n_categories)[[k]])
         else:
             assert prefix + "explore/z" not in trace.tensors
             z = np.zeros((1, 0))

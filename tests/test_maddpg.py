@@ -17,15 +17,15 @@ import io
 import numpy as np
 import pytest
 
-from tests.coordination_game import ProductGame
 from tests.gradcheck import GRAD_RTOL, grad_rel_error, grad_rel_errors
+from tests.product_game import ProductGame
 from vm3ac_ref import maddpg as M
+from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.buffer import ReplayBuffer
-from vm3ac_ref.config import PAPER_PRESETS
+from vm3ac_ref.config import PAPER_PRESETS, MADDPGConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.networks import Batch, Dims
 from vm3ac_ref.optim import polyak_update
 from vm3ac_ref.train import env_dims
 
@@ -36,7 +36,7 @@ MARGIN_SE = 5.0  # learning test: trained minus random return > 5 standard error
 SEEDS = (0, 1, 2)
 
 DIMS = Dims(n_agents=3, obs_dim=4, act_dim=2, x_dim=7)
-CFG = M.MADDPGConfig(hidden=(8, 8), batch_size=6, policy_reg=0.3, gamma=0.9)
+CFG = MADDPGConfig(hidden=(8, 8), batch_size=6, policy_reg=0.3, gamma=0.9)
 NO_NOISE = M.sample_noise(np.random.default_rng(0), CFG.batch_size, DIMS, CFG)  # empty, D-117
 
 
@@ -100,11 +100,11 @@ def copies(group: dict) -> dict:
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
-        M.MADDPGConfig(**{field: value})
+        MADDPGConfig(**{field: value})
 
 
 def test_config_defaults_are_table_app1():
-    cfg = M.MADDPGConfig()
+    cfg = MADDPGConfig()
     assert (cfg.gamma, cfg.lr, cfg.tau, cfg.batch_size, cfg.hidden) == (
         0.99,
         3e-4,
@@ -421,7 +421,7 @@ def product_game_returns(cfg, steps: int, warmup: int, episodes: int, seed: int 
 
 
 def test_trained_maddpg_beats_the_random_policy_on_the_product_game():
-    cfg = M.MADDPGConfig(hidden=(32, 32), batch_size=64, lr=1e-3)
+    cfg = MADDPGConfig(hidden=(32, 32), batch_size=64, lr=1e-3)
     episodes = 400
     trained = product_game_returns(cfg, steps=900, warmup=200, episodes=episodes)
     rng = np.random.default_rng(12345)
@@ -437,7 +437,7 @@ def test_trained_maddpg_beats_the_random_policy_on_the_product_game():
 def test_collects_and_updates_on_every_environment_preset(env_name):
     env = make_array_env(env_name)
     dims = env_dims(env)
-    cfg = M.MADDPGConfig(hidden=(8,), batch_size=4)
+    cfg = MADDPGConfig(hidden=(8,), batch_size=4)
     rng = np.random.default_rng(0)
     state = M.init_state(rng, dims, cfg)
     buffer = ReplayBuffer(16, dims, cfg.dtype)

@@ -22,15 +22,16 @@ import numpy as np
 import pytest
 from scipy import special
 
-from tests.coordination_game import ProductGame
 from tests.gradcheck import GRAD_RTOL, grad_rel_error, grad_rel_errors, numerical_grad, rel_error
+from tests.product_game import ProductGame
 from vm3ac_ref import maven as M
+from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.buffer import ReplayBuffer
-from vm3ac_ref.config import PAPER_PRESETS
+from vm3ac_ref.config import PAPER_PRESETS, MAVENConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.networks import Batch, Dims, actor_q_input, agent_slice, scalar_forward
+from vm3ac_ref.networks import actor_q_input, agent_slice, scalar_forward
 from vm3ac_ref.train import env_dims
 
 LOOP_ATOL = 1e-11  # plain loop vs stacked matmul (and naive vs stable log(1 - a^2) at |u| < 5)
@@ -43,11 +44,11 @@ SEEDS = (0, 1, 2)
 HALF_LOG_2PI = 0.5 * np.log(2.0 * np.pi)
 
 DIMS = Dims(n_agents=3, obs_dim=4, act_dim=2, x_dim=7)
-CFG = M.MAVENConfig(
+CFG = MAVENConfig(
     hidden=(8, 8),
     batch_size=6,
     beta=0.3,
-    n_latents=3,
+    n_categories=3,
     mi_weight=0.7,
     gamma=0.9,
     latent_policy="learned",
@@ -79,7 +80,7 @@ def setup(seed: int, cfg=CFG, dims=DIMS):
     rng = np.random.default_rng(seed)
     state = M.init_state(rng, dims, cfg)
     state = dataclasses.replace(state, target=perturbed(state.target, rng))
-    batch = random_batch(rng, dims, cfg.batch_size, cfg.n_latents)
+    batch = random_batch(rng, dims, cfg.batch_size, cfg.n_categories)
     return state, batch, M.sample_noise(rng, cfg.batch_size, dims, cfg)
 
 
@@ -100,7 +101,7 @@ def copies(group: dict) -> dict:
 
 def loop_forward(state, batch, noise, cfg=CFG, dims=DIMS) -> dict:
     """Every quantity of one step by plain loops over samples and agents (independent oracle)."""
-    N, A, K, B = dims.n_agents, dims.act_dim, cfg.n_latents, batch.x.shape[0]
+    N, A, K, B = dims.n_agents, dims.act_dim, cfg.n_categories, batch.x.shape[0]
     actor, critic = state.params["actor"], state.params["critic"]
     pol, disc, q = actor.group("policy"), actor.group("disc"), critic.group("q")
     v_bar = state.target.group("v")
@@ -136,7 +137,7 @@ def loop_forward(state, batch, noise, cfg=CFG, dims=DIMS) -> dict:
     "field, value",
     [
         ("algo", "maddpg"),
-        ("n_latents", 1),
+        ("n_categories", 1),
         ("mi_weight", -1.0),
         ("beta", -0.1),
         ("latent_policy", "bandit"),
@@ -149,11 +150,11 @@ def loop_forward(state, batch, noise, cfg=CFG, dims=DIMS) -> dict:
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
     with pytest.raises(ValueError, match=field):
-        M.MAVENConfig(**{field: value})
+        MAVENConfig(**{field: value})
 
 
 def test_config_defaults():
-    cfg = M.MAVENConfig()
+    cfg = MAVENConfig()
     assert (cfg.gamma, cfg.lr, cfg.tau, cfg.batch_size, cfg.hidden) == (
         0.99,
         3e-4,
@@ -161,7 +162,7 @@ def test_config_defaults():
         128,
         (128, 128),
     )
-    assert (cfg.n_latents, cfg.mi_weight, cfg.latent_policy) == (2, 1.0, "uniform")
+    assert (cfg.n_categories, cfg.mi_weight, cfg.latent_policy) == (2, 1.0, "uniform")
     assert cfg.latent_dim == 2 and M.LATENT_PER_EPISODE
 
 
@@ -413,7 +414,7 @@ def test_non_finite_loss_raises_floating_point_error_naming_it():
 
 # ------------------------------------------------------------ the episode latent
 def test_uniform_episode_latent_inverts_one_uniform_draw():
-    cfg = dataclasses.replace(CFG, latent_policy="uniform", n_latents=4)
+    cfg = dataclasses.replace(CFG, latent_policy="uniform", n_categories=4)
     state = M.init_state(np.random.default_rng(0), DIMS, cfg)
     assert "latent" not in state.params
     x0 = np.zeros(7)
@@ -479,7 +480,7 @@ def run_steps(seed: int, n_steps: int, state=None, rng=None):
     rng = rng or np.random.default_rng(seed)
     state = state or M.init_state(rng, DIMS, CFG)
     for _ in range(n_steps):
-        batch = random_batch(rng, DIMS, CFG.batch_size, CFG.n_latents)
+        batch = random_batch(rng, DIMS, CFG.batch_size, CFG.n_categories)
         state, _ = M.update_step(state, batch, M.sample_noise(rng, 6, DIMS, CFG), CFG, DIMS)
         k = M.episode_latent(rng, state.params, batch.x[0], CFG, DIMS)
         state, _ = M.on_episode_end(state, batch.x[0], k, rng.normal(size=3), CFG, DIMS)
@@ -561,7 +562,7 @@ def product_game_returns(cfg, steps: int, warmup: int, episodes: int, seed: int 
 
 @pytest.mark.parametrize("latent_policy", ["uniform", "learned"])
 def test_trained_maven_beats_the_random_policy_on_the_product_game(latent_policy):
-    cfg = M.MAVENConfig(
+    cfg = MAVENConfig(
         hidden=(32, 32), batch_size=64, lr=1e-3, beta=0.02, latent_policy=latent_policy
     )
     episodes = 400
@@ -579,7 +580,7 @@ def test_trained_maven_beats_the_random_policy_on_the_product_game(latent_policy
 def test_collects_and_updates_on_every_environment_preset(env_name):
     env = make_array_env(env_name)
     dims = env_dims(env)
-    cfg = M.MAVENConfig(hidden=(8,), batch_size=4, latent_policy="learned")
+    cfg = MAVENConfig(hidden=(8,), batch_size=4, latent_policy="learned")
     rng = np.random.default_rng(0)
     state = M.init_state(rng, dims, cfg)
     buffer, latents = ReplayBuffer(16, dims, cfg.dtype), []

@@ -22,7 +22,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from vm3ac_ref import golden  # noqa: E402
-from vm3ac_ref.config import resolve_config  # noqa: E402
+from vm3ac_ref.algorithms import resolve_config  # noqa: E402
 from vm3ac_ref.networks import Dims  # noqa: E402
 
 PORT_PATH = Path(__file__).resolve().parents[1] / "examples" / "torch_port" / "port.py"

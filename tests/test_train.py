@@ -10,7 +10,8 @@ import vm3ac_ref
 from tests.product_game import ProductGame
 from vm3ac_ref import algorithms, maven
 from vm3ac_ref import train as T
-from vm3ac_ref.config import ALGOS, PAPER_PRESETS, resolve_config
+from vm3ac_ref.algorithms import ALGOS, resolve_config
+from vm3ac_ref.config import PAPER_PRESETS
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.io import from_json_array, read_csv, read_json, read_npz
 from vm3ac_ref.nn import mlp_forward
@@ -487,7 +488,7 @@ def test_tuned_allocator_trains_bitwise_the_same_run(tmp_path):
     code = (
         "import sys\n"
         "from vm3ac_ref import train as T\n"
-        "from vm3ac_ref.config import resolve_config\n"
+        "from vm3ac_ref.algorithms import resolve_config\n"
         "cfg = resolve_config('cn3', 'vm3ac', {'hidden': '16,16', 'batch_size': 32,\n"
         "    'warmup_steps': 50, 'buffer_size': 10000, 'total_steps': 90, 'eval_every': 1000})\n"
         "T.train(cfg, sys.argv[1])\n"

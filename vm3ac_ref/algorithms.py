@@ -1,4 +1,10 @@
-"""The algorithms the training loop runs, and the per-algorithm hooks it calls (D-140).
+"""The algorithm registry: what the training loop runs, its hooks, and the run configuration.
+
+The registry :data:`ALGORITHMS` (D-140) maps each name of :data:`ALGOS` to
+its configuration class (in :mod:`vm3ac_ref.config`), its module and its
+loop hooks; :class:`RunConfig` pairs an algorithm's configuration with the
+training loop's, and :func:`resolve_config` builds one from an environment
+name, an algorithm name and ``field=value`` overrides (D-141).
 
 Each algorithm is one module with the API of :mod:`vm3ac_ref.update`:
 
@@ -43,18 +49,39 @@ default for the algorithms that need nothing, so ``train.py`` and
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from types import ModuleType
 
 import numpy as np
 
 from vm3ac_ref import maddpg, maven, update
+from vm3ac_ref.batch import Batch
 from vm3ac_ref.buffer import NO_LATENT
-from vm3ac_ref.config import ALGOS, VM3AC_ALGOS, VM3ACConfig
-from vm3ac_ref.networks import Batch
+from vm3ac_ref.config import (
+    PAPER_PRESETS,
+    TRAINING_DEFAULTS,
+    VM3AC_ALGOS,
+    AlgorithmConfig,
+    MADDPGConfig,
+    MAVENConfig,
+    TrainConfig,
+    VM3ACConfig,
+    build_config,
+)
 
-__all__ = ["ALGORITHMS", "NO_LATENT", "Algorithm", "algorithm_for", "module_for"]
+__all__ = [
+    "ALGORITHMS",
+    "ALGOS",
+    "NO_LATENT",
+    "Algorithm",
+    "RunConfig",
+    "algorithm_for",
+    "config_class",
+    "module_for",
+    "resolve_config",
+]
 
 
 def no_episode_latent(rng: np.random.Generator, params, x0, cfg, dims) -> int:
@@ -135,14 +162,14 @@ def _record(name: str, module: ModuleType, config_class: type, **hooks) -> Algor
     return Algorithm(name, module, config_class, **api, **hooks)
 
 
-# D-140: the registry, in the order of config.ALGOS.
+# D-140: the registry: the five VM3-AC configurations, then the baselines.
 ALGORITHMS: dict[str, Algorithm] = {
     **{name: _record(name, update, VM3ACConfig) for name in VM3AC_ALGOS},
-    "maddpg": _record("maddpg", maddpg, maddpg.MADDPGConfig, deterministic_policy=True),
+    "maddpg": _record("maddpg", maddpg, MADDPGConfig, deterministic_policy=True),
     "maven": _record(
         "maven",
         maven,
-        maven.MAVENConfig,
+        MAVENConfig,
         episode_latent=maven.episode_latent,
         step_latent=one_hot_step_latent,
         with_latent=maven.with_latent,
@@ -150,6 +177,8 @@ ALGORITHMS: dict[str, Algorithm] = {
         exec_z_mode=zero_is_shared,
     ),
 }
+# Every algorithm name, in the registry's order (the choices of ``--algo``).
+ALGOS: tuple[str, ...] = tuple(ALGORITHMS)
 
 
 def algorithm_for(cfg) -> Algorithm:
@@ -173,3 +202,100 @@ def algorithm_for(cfg) -> Algorithm:
 def module_for(cfg) -> ModuleType:
     """The module implementing ``cfg``'s algorithm (``update``, ``maddpg`` or ``maven``)."""
     return algorithm_for(cfg).module
+
+
+def config_class(algo: str) -> type[AlgorithmConfig]:
+    """The configuration dataclass of algorithm ``algo`` (D-140).
+
+    VM3ACConfig for VM3-AC and its reductions, MADDPGConfig, MAVENConfig;
+    ValueError for an unknown name.
+    """
+    return algorithm_for(algo).config_class
+
+
+# ------------------------------------------------------------ the run configuration
+@dataclass(frozen=True)
+class RunConfig:
+    """A resolved run: algorithm and training configuration together.
+
+    ``algo`` is the configuration of one algorithm: a VM3ACConfig, a
+    MADDPGConfig or a MAVENConfig, the class :func:`config_class` gives for
+    its ``algo`` field (checked).
+    """
+
+    algo: AlgorithmConfig = field(default_factory=VM3ACConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        name = getattr(self.algo, "algo", None)
+        if name not in ALGORITHMS or type(self.algo) is not config_class(name):
+            raise ValueError(
+                f"RunConfig.algo: expected the configuration class of its algorithm, got "
+                f"{type(self.algo).__name__} with algo={name!r}"
+            )
+        if not isinstance(self.train, TrainConfig):
+            raise ValueError(f"RunConfig.train: expected a TrainConfig, got {type(self.train)}")
+
+    def to_dict(self) -> dict:
+        """Plain-JSON form (tuples become lists)."""
+        return {"algo": dataclasses.asdict(self.algo), "train": dataclasses.asdict(self.train)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> RunConfig:
+        """Inverse of :meth:`to_dict`, validating every field (the class from ``algo.algo``)."""
+        algo_values = d.get("algo", {})
+        kind = config_class(str(algo_values.get("algo", VM3ACConfig.algo)))
+        return cls(build_config(kind, algo_values), build_config(TrainConfig, d.get("train", {})))
+
+
+def _algorithm_choice(algo: str, overrides: Mapping[str, object]) -> str:
+    """The algorithm name: ``algo``, unless an override sets ``algo`` (or ``algo.algo``)."""
+    chosen = overrides.get("algo.algo", overrides.get("algo", algo))
+    return str(chosen)
+
+
+def resolve_config(
+    env: str,
+    algo: str = "vm3ac",
+    overrides: Mapping[str, object] | None = None,
+    *,
+    training: bool = False,
+) -> RunConfig:
+    """The run configuration for ``env`` and ``algo`` with ``field=value`` overrides.
+
+    Each field takes, from lowest to highest priority: the dataclass
+    default; the Appendix E preset of a paper short name (``cn3``, ``pp2``,
+    ...), beta and dim(z) as far as the algorithm has them (MADDPG neither,
+    MAVEN beta only, D-141); with ``training=True``, the training defaults
+    :data:`~vm3ac_ref.config.TRAINING_DEFAULTS` (float32, D-175; what
+    ``vm3ac train`` resolves); the overrides.  Override keys are field names
+    of the algorithm's configuration class or of TrainConfig (unique across
+    both) or ``algo.<field>`` / ``train.<field>``; an override ``algo``
+    selects the algorithm.  Unknown names (including a field another
+    algorithm has, e.g. ``z_dim`` for MADDPG), unreadable values and
+    out-of-range values raise ``ValueError``.
+    """
+    overrides = dict(overrides or {})
+    algo = _algorithm_choice(algo, overrides)
+    kind = config_class(algo)
+    algo_names = {f.name for f in dataclasses.fields(kind)}
+    train_names = {f.name for f in dataclasses.fields(TrainConfig)}
+    preset = {k: v for k, v in PAPER_PRESETS.get(env, {}).items() if k in algo_names}  # D-141
+    algo_values: dict[str, object] = {**preset, **(TRAINING_DEFAULTS if training else {})}
+    train_values: dict[str, object] = {"env": env}
+    for key, value in overrides.items():
+        scope, _, name = key.rpartition(".")
+        if scope not in ("", "algo", "train"):
+            raise ValueError(f"override {key!r}: scope must be 'algo.' or 'train.'")
+        if name in algo_names and scope in ("", "algo"):
+            algo_values[name] = value
+        elif name in train_names and scope in ("", "train"):
+            train_values[name] = value
+        else:
+            raise ValueError(
+                f"override {key!r}: unknown field for {kind.__name__} (algo {algo!r}) and "
+                f"TrainConfig; algorithm fields {sorted(algo_names)}, "
+                f"training fields {sorted(train_names)}"
+            )
+    algo_values["algo"] = algo
+    return RunConfig(build_config(kind, algo_values), build_config(TrainConfig, train_values))

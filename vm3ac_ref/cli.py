@@ -33,7 +33,7 @@ import argparse
 import json
 import sys
 
-from vm3ac_ref.config import ALGOS, resolve_config
+from vm3ac_ref.algorithms import ALGOS, resolve_config
 from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES, RETURN_UNIT
 from vm3ac_ref.golden import add_golden_subparser, cmd_golden
 

@@ -1,36 +1,38 @@
-"""Configuration: one frozen dataclass per family, the paper's presets, overrides.
+"""Configuration: one frozen dataclass per algorithm, the training loop's, the paper's presets.
 
-``VM3ACConfig`` holds the algorithm for VM3-AC and its reductions (switches
-of one code path); the baselines with their own modules have their own
-dataclasses, ``maddpg.MADDPGConfig`` and ``maven.MAVENConfig``
-(:func:`config_class` maps an algorithm name to its class, D-140).
-``TrainConfig`` holds the training loop.  Every field documents its meaning,
-its paper symbol and the source of its default: table:app1 (Appendix E,
-"Hyperparameters of all algorithms"), the two tables of Appendix E
-(temperature beta, dim(z)), or a decision D-xx of docs/decisions.md.
-``resolve_config`` builds a validated pair from an environment name, an
-algorithm name and ``field=value`` overrides.
+A leaf of the package: nothing here imports the algorithms, so every module
+may import its configuration from here.  ``AlgorithmConfig`` holds the
+fields every algorithm has (gamma, lr, tau, batch size, hidden widths,
+target update, dtype); ``VM3ACConfig`` (VM3-AC and its reductions, switches
+of one code path), ``MADDPGConfig`` and ``MAVENConfig`` add their own.
+``TrainConfig`` holds the training loop.  :func:`check_fields` is the one
+validator of them all: every field has its declared type (integers are ints,
+never floats), every float field is finite, and each class's choices and
+ranges hold, so a bad value is a ``ValueError`` naming the field when the
+configuration is built, never a NaN after warm-up.  :func:`build_config`
+reads a configuration from field values (JSON values or the strings of
+``--set``), integers exactly.
+
+Every field documents its meaning, its paper symbol and the source of its
+default: table:app1 (Appendix E, "Hyperparameters of all algorithms"), the
+two tables of Appendix E (temperature beta, dim(z)), or a decision D-xx of
+docs/decisions.md.  The algorithm registry, the run configuration and its
+resolution from ``field=value`` overrides are in :mod:`vm3ac_ref.algorithms`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import decimal
+import functools
+import math
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import ClassVar
 
-from vm3ac_ref._state import check_discount_fields
-
-if TYPE_CHECKING:  # the baselines' modules import this one (D-140)
-    from vm3ac_ref.maddpg import MADDPGConfig
-    from vm3ac_ref.maven import MAVENConfig
-
-# VM3-AC and its reductions: one code path (update.py), configured by VM3ACConfig.
+# VM3-AC and its reductions: the values of VM3ACConfig.algo (one code path, update.py).
 VM3AC_ALGOS = ("vm3ac", "ma-sac", "ma-ac", "i-sac", "vm3ac-z0")
-# The baselines with their own modules and configuration classes (D-140).
-BASELINE_ALGOS = ("maddpg", "maven")
-ALGOS = (*VM3AC_ALGOS, *BASELINE_ALGOS)
 
 # Appendix E, temperature table (identical for I-SAC, MA-SAC, VM3-AC) and the
 # dim(z) table.  mw2 is in neither table (the paper ran it but reports no
@@ -45,38 +47,149 @@ PAPER_PRESETS: dict[str, dict[str, float | int]] = {
     "cn3": {"beta": 0.1, "z_dim": 8},
 }
 
-_CHOICES: dict[str, tuple[str, ...]] = {
-    "algo": VM3AC_ALGOS,
-    "mi_coef": ("paper", "bound"),
-    "entropy_estimator": ("conditional", "nce"),
-    "actor_q": ("q1", "min"),
-    "target_update": ("per_step", "per_episode"),
-    "dtype": ("float64", "float32"),
-    "exec_z": ("zero", "shared_seed", "independent"),
-    "eval_action": ("sample", "mean"),
-}
+# D-175: training runs compute in float32; the dataclasses' default, float64,
+# is the precision of gradient checks, golden traces and paper_checks.
+TRAINING_DEFAULTS: dict[str, str] = {"dtype": "float32"}
+
+DTYPES = ("float64", "float32")
+TARGET_UPDATES = ("per_step", "per_episode")
+LATENT_POLICIES = ("uniform", "learned")
+EXEC_Z_MODES = ("zero", "shared_seed", "independent")
+EVAL_ACTIONS = ("sample", "mean")
+ENV_KWARG_TYPES = (bool, int, float, str, type(None))
 
 
-def _check_choices(obj) -> None:
-    for f in dataclasses.fields(obj):
-        if f.name in _CHOICES and getattr(obj, f.name) not in _CHOICES[f.name]:
+# ------------------------------------------------------------- the validator
+@functools.cache
+def _field_types(kind: type) -> dict[str, object]:
+    """``{field name: resolved type}`` of the dataclass ``kind``."""
+    hints = typing.get_type_hints(kind)
+    return {f.name: hints[f.name] for f in dataclasses.fields(kind)}
+
+
+def _type_error(value, hint) -> str | None:
+    """Why ``value`` is not a value of the field type ``hint`` (None if it is)."""
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return f"expected a number, got {type(value).__name__} {value!r}"
+        if not math.isfinite(value):
+            return f"expected a finite number, got {value!r}"
+    elif hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            return f"expected an int, got {type(value).__name__} {value!r}"
+    elif hint is str:
+        if not isinstance(value, str):
+            return f"expected a str, got {type(value).__name__} {value!r}"
+    elif typing.get_origin(hint) is tuple:
+        if not isinstance(value, tuple) or any(
+            isinstance(v, bool) or not isinstance(v, int) for v in value
+        ):
+            return f"expected a tuple of ints, got {value!r}"
+    return None
+
+
+def check_fields(
+    obj,
+    choices: Mapping[str, tuple] = (),
+    positive: tuple[str, ...] = (),
+    non_negative: tuple[str, ...] = (),
+) -> None:
+    """The one validator of every configuration; ValueError naming the first bad field.
+
+    Every field must have its declared type (``float``: a finite number;
+    ``int``: an int, not a bool or a float; ``str``; a tuple of ints), every
+    field of ``choices`` one of its allowed values, the fields ``positive``
+    > 0 and ``non_negative`` >= 0.
+    """
+    owner = type(obj).__name__
+    for name, hint in _field_types(type(obj)).items():
+        why = _type_error(getattr(obj, name), hint)
+        if why is not None:
+            raise ValueError(f"{owner}.{name}: {why}")
+    for name, allowed in dict(choices).items():
+        if getattr(obj, name) not in allowed:
             raise ValueError(
-                f"{type(obj).__name__}.{f.name}: expected one of {_CHOICES[f.name]}, "
-                f"got {getattr(obj, f.name)!r}"
+                f"{owner}.{name}: expected one of {allowed}, got {getattr(obj, name)!r}"
             )
+    for name in positive:
+        if not getattr(obj, name) > 0:
+            raise ValueError(f"{owner}.{name}: expected > 0, got {getattr(obj, name)!r}")
+    for name in non_negative:
+        if not getattr(obj, name) >= 0:
+            raise ValueError(f"{owner}.{name}: expected >= 0, got {getattr(obj, name)!r}")
 
 
-def _check_positive(obj, names: tuple[str, ...], strict: bool = True) -> None:
-    for name in names:
-        v = getattr(obj, name)
-        if (v <= 0) if strict else (v < 0):
-            op = ">" if strict else ">="
-            raise ValueError(f"{type(obj).__name__}.{name}: expected {op} 0, got {v!r}")
-
-
+# ------------------------------------------------------ the shared fields
 @dataclass(frozen=True)
-class VM3ACConfig:
+class AlgorithmConfig:
+    """The fields every algorithm has, and their checks (table:app1 for every algorithm).
+
+    A subclass gives ``algo`` its one default (or, for VM3ACConfig, its
+    choices), adds its own fields and extends the class-level constraints
+    ``CHOICES``, ``POSITIVE``, ``NON_NEGATIVE`` that :func:`check_fields`
+    checks when an instance is built.
+
+    Attributes
+    ----------
+    algo : str
+        The algorithm's name (the registry of :mod:`vm3ac_ref.algorithms`
+        dispatches on it).
+    gamma : float
+        Discount gamma; 0.99, table:app1.
+    lr : float
+        Adam learning rate of every network; 3e-4, table:app1 (D-04).
+    tau : float
+        Target smoothing coefficient tau; 0.005, table:app1.
+    batch_size : int
+        Minibatch size B; 128, table:app1.
+    hidden : tuple of int
+        Hidden widths of every network; two layers of 128 ReLU units, table:app1.
+    target_update : str
+        ``per_step`` = Polyak after every gradient step (SAC, D-63) or
+        ``per_episode`` (Algorithm 1's placement).
+    dtype : str
+        Floating type of parameters and computation: float64 (the default:
+        gradient checks, golden traces, paper_checks) or float32 (what
+        training runs resolve to, D-175).
+    """
+
+    algo: str
+    gamma: float = 0.99
+    lr: float = 3e-4
+    tau: float = 0.005
+    batch_size: int = 128
+    hidden: tuple[int, ...] = (128, 128)
+    target_update: str = "per_step"
+    dtype: str = "float64"
+
+    CHOICES: ClassVar[Mapping[str, tuple]] = {"target_update": TARGET_UPDATES, "dtype": DTYPES}
+    POSITIVE: ClassVar[tuple[str, ...]] = ("lr", "batch_size")
+    NON_NEGATIVE: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        check_fields(self, self.CHOICES, self.POSITIVE, self.NON_NEGATIVE)
+        owner = type(self).__name__
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"{owner}.gamma: expected in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"{owner}.tau: expected in (0, 1], got {self.tau}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"{owner}.hidden: expected positive widths, got {self.hidden}")
+
+
+def _check_log_std_range(cfg) -> None:
+    """ValueError unless ``log_std_min < log_std_max`` (D-05)."""
+    if cfg.log_std_min >= cfg.log_std_max:
+        raise ValueError(f"{type(cfg).__name__}: expected log_std_min < log_std_max")
+
+
+# ------------------------------------------------------------------- VM3-AC
+@dataclass(frozen=True)
+class VM3ACConfig(AlgorithmConfig):
     """VM3-AC (Sec. 4, Appendix C) and its reductions, as switches of one code path.
+
+    The shared fields (gamma, lr, tau, batch_size, hidden, target_update,
+    dtype) are those of :class:`AlgorithmConfig`.
 
     Attributes
     ----------
@@ -89,16 +202,6 @@ class VM3ACConfig:
         Temperature beta (eq:obj_mmi_bound_agent); Appendix E table; 0.1 = cn3.
     z_dim : int
         dim(z) of the shared latent z ~ N(0, I); Appendix E table; 8 = cn3.
-    gamma : float
-        Discount gamma; 0.99, table:app1.
-    lr : float
-        Adam learning rate of every network; 3e-4, table:app1 (D-04).
-    tau : float
-        Target smoothing coefficient tau; 0.005, table:app1.
-    batch_size : int
-        Minibatch size B; 128, table:app1.
-    hidden : tuple of int
-        Hidden widths of every network; two layers of 128 ReLU units, table:app1.
     sigma_q : float
         Constant std sigma of q_xi (Sec. 4); not given by the paper, D-06.
     mi_coef : str
@@ -112,41 +215,34 @@ class VM3ACConfig:
         L of eq:monte_policy for the ``nce`` estimator; 1 = the paper.
     actor_q : str
         Critic in eq:loss_actor_va: ``q1`` = Q^{i,1} (the paper) or ``min``.
-    target_update : str
-        ``per_step`` = Polyak after every gradient step (SAC, D-63) or
-        ``per_episode`` (Algorithm 1's placement).
     log_std_min, log_std_max : float
         Range of the policy's log-std (D-05).
-    dtype : str
-        Floating type of parameters and computation; float64 for gradient
-        checks and golden traces.
     """
 
     algo: str = "vm3ac"
     beta: float = 0.1
     z_dim: int = 8
-    gamma: float = 0.99
-    lr: float = 3e-4
-    tau: float = 0.005
-    batch_size: int = 128
-    hidden: tuple[int, ...] = (128, 128)
     sigma_q: float = 1.0
     mi_coef: str = "paper"
     entropy_estimator: str = "conditional"
     n_latent_samples: int = 1
     actor_q: str = "q1"
-    target_update: str = "per_step"
     log_std_min: float = -5.0
     log_std_max: float = 2.0
-    dtype: str = "float64"
+
+    CHOICES: ClassVar[Mapping[str, tuple]] = {
+        "algo": VM3AC_ALGOS,
+        "mi_coef": ("paper", "bound"),
+        "entropy_estimator": ("conditional", "nce"),
+        "actor_q": ("q1", "min"),
+        **AlgorithmConfig.CHOICES,
+    }
+    POSITIVE: ClassVar[tuple[str, ...]] = (*AlgorithmConfig.POSITIVE, "sigma_q", "n_latent_samples")
+    NON_NEGATIVE: ClassVar[tuple[str, ...]] = ("beta", "z_dim")
 
     def __post_init__(self) -> None:
-        _check_choices(self)
-        _check_positive(self, ("lr", "sigma_q", "batch_size", "n_latent_samples"))
-        _check_positive(self, ("beta", "z_dim"), strict=False)
-        check_discount_fields(self)
-        if self.log_std_min >= self.log_std_max:
-            raise ValueError("VM3ACConfig: expected log_std_min < log_std_max")
+        super().__post_init__()
+        _check_log_std_range(self)
         if self.entropy_estimator == "conditional" and self.n_latent_samples != 1:
             raise ValueError(
                 "VM3ACConfig.n_latent_samples: the conditional estimator is L = 1; "
@@ -185,6 +281,107 @@ class VM3ACConfig:
         return self.beta / n_agents
 
 
+# -------------------------------------------------------------------- MADDPG
+@dataclass(frozen=True)
+class MADDPGConfig(AlgorithmConfig):
+    """MADDPG hyper-parameters (table:app1 column "MADDPG"; D-110..D-117).
+
+    The shared fields are those of :class:`AlgorithmConfig`; ``target_update
+    = "per_episode"`` leaves the targets to ``maddpg.polyak_targets`` (D-115).
+
+    Attributes
+    ----------
+    algo : str
+        Always ``"maddpg"``.
+    explore_sigma : float
+        Std of the Gaussian exploration noise added to ``mu^i(o^i)`` during
+        collection, before clipping to [-1, 1]; 0.1 (D-111).
+    policy_reg : float
+        Weight of the penalty ``mean(pre^2)`` on the policy's pre-tanh output
+        in the actor loss; 0 (the original code's 1e-3 acts on Gumbel-softmax
+        logits of discrete actions, D-114).
+    """
+
+    algo: str = "maddpg"
+    explore_sigma: float = 0.1
+    policy_reg: float = 0.0
+
+    CHOICES: ClassVar[Mapping[str, tuple]] = {"algo": ("maddpg",), **AlgorithmConfig.CHOICES}
+    NON_NEGATIVE: ClassVar[tuple[str, ...]] = ("explore_sigma", "policy_reg")
+
+    @property
+    def latent_dim(self) -> int:
+        """dim(z): MADDPG has no latent (policy_act takes ``z (B, 0)``)."""
+        return 0
+
+
+# --------------------------------------------------------------------- MAVEN
+@dataclass(frozen=True)
+class MAVENConfig(AlgorithmConfig):
+    """Continuous-action MAVEN hyper-parameters (Appendix F; D-118..D-129).
+
+    The shared fields are those of :class:`AlgorithmConfig` (table:app1
+    values, as for every algorithm).
+
+    Attributes
+    ----------
+    algo : str
+        Always ``"maven"``.
+    beta : float
+        Temperature beta of the soft critics and the actor; the MA-SAC value of
+        the Appendix E table (0.1 = cn3, D-120).
+    n_categories : int
+        K, the number of values of the categorical latent; 2 (MAVEN's
+        ``noise_dim: 2`` in its noisemix configs, D-118).
+    mi_weight : float
+        lambda_MI, the weight of the discriminator's cross-entropy in the
+        actor objective; 1.0 (MAVEN's ``mi_loss: 1``, D-121).
+    latent_policy : str
+        ``uniform`` (MAVEN's default ``noise_bandit: False``) or ``learned``
+        (p_omega(z | x_0), REINFORCE per episode, D-119).
+    latent_entropy : float
+        eta, the weight of the exact entropy of p_omega in its loss; 0.001
+        (MAVEN's ``entropy_scaling``, D-119).
+    log_std_min, log_std_max : float
+        Range of the policy's log-std (D-05).
+    """
+
+    algo: str = "maven"
+    beta: float = 0.1
+    n_categories: int = 2
+    mi_weight: float = 1.0
+    latent_policy: str = "uniform"
+    latent_entropy: float = 0.001
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    CHOICES: ClassVar[Mapping[str, tuple]] = {
+        "algo": ("maven",),
+        "latent_policy": LATENT_POLICIES,
+        **AlgorithmConfig.CHOICES,
+    }
+    NON_NEGATIVE: ClassVar[tuple[str, ...]] = ("beta", "mi_weight", "latent_entropy")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_categories < 2:
+            raise ValueError(
+                f"MAVENConfig.n_categories: expected an int >= 2, got {self.n_categories!r}"
+            )
+        _check_log_std_range(self)
+
+    @property
+    def latent_dim(self) -> int:
+        """Width of the latent input of every network: K (the one-hot of z)."""
+        return self.n_categories
+
+    @property
+    def temperature(self) -> float:
+        """beta of the soft critics and the actor."""
+        return self.beta
+
+
+# ------------------------------------------------------------ training loop
 @dataclass(frozen=True)
 class TrainConfig:
     """The training loop of Appendix C and its evaluation (decentralized execution).
@@ -247,10 +444,10 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "env_kwargs", _checked_env_kwargs(self.env_kwargs))
-        _check_choices(self)
-        _check_positive(
+        check_fields(
             self,
-            (
+            {"exec_z": EXEC_Z_MODES, "eval_action": EVAL_ACTIONS},
+            positive=(
                 "total_steps",
                 "buffer_size",
                 "update_every",
@@ -259,13 +456,8 @@ class TrainConfig:
                 "eval_episodes",
                 "blas_threads",
             ),
+            non_negative=("warmup_steps", "checkpoint_every", "seed", "eval_seed"),
         )
-        _check_positive(
-            self, ("warmup_steps", "checkpoint_every", "seed", "eval_seed"), strict=False
-        )
-
-
-ENV_KWARG_TYPES = (bool, int, float, str, type(None))
 
 
 def _checked_env_kwargs(values) -> dict:
@@ -285,83 +477,51 @@ def _checked_env_kwargs(values) -> dict:
     return out
 
 
-def config_class(algo: str) -> type:
-    """The configuration dataclass of algorithm ``algo`` (D-140).
+# ------------------------------------------------------- reading field values
+def build_config(kind: type, values: Mapping[str, object]):
+    """A ``kind`` configuration from field values: JSON values or the strings of ``--set``.
 
-    VM3ACConfig for VM3-AC and its reductions, ``maddpg.MADDPGConfig``,
-    ``maven.MAVENConfig``; ValueError for an unknown name.
+    Unknown field names and values that cannot be read as the field's type
+    raise ``ValueError`` naming them; the class then validates the values.
+    Integers are read exactly (``"9007199254740993"`` stays that int, never
+    a float on the way).
     """
-    if algo in VM3AC_ALGOS:
-        return VM3ACConfig
-    if algo not in ALGOS:
-        raise ValueError(f"algo: expected one of {ALGOS}, got {algo!r}")
-    # Deferred: the baselines' modules import this one (D-140).
-    from vm3ac_ref.algorithms import algorithm_for
-
-    return algorithm_for(algo).config_class
-
-
-@dataclass(frozen=True)
-class RunConfig:
-    """A resolved run: algorithm and training configuration together.
-
-    ``algo`` is the configuration of one algorithm: a VM3ACConfig, a
-    MADDPGConfig or a MAVENConfig, the class :func:`config_class` gives for
-    its ``algo`` field (checked).
-    """
-
-    algo: VM3ACConfig | MADDPGConfig | MAVENConfig = field(default_factory=VM3ACConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-
-    def __post_init__(self) -> None:
-        name = getattr(self.algo, "algo", None)
-        if not isinstance(name, str) or type(self.algo) is not config_class(name):
-            raise ValueError(
-                f"RunConfig.algo: expected the configuration class of its algorithm, got "
-                f"{type(self.algo).__name__} with algo={name!r}"
-            )
-        if not isinstance(self.train, TrainConfig):
-            raise ValueError(f"RunConfig.train: expected a TrainConfig, got {type(self.train)}")
-
-    def to_dict(self) -> dict:
-        """Plain-JSON form (tuples become lists)."""
-        return {"algo": dataclasses.asdict(self.algo), "train": dataclasses.asdict(self.train)}
-
-    @classmethod
-    def from_dict(cls, d: Mapping) -> RunConfig:
-        """Inverse of :meth:`to_dict`, validating every field (the class from ``algo.algo``)."""
-        algo_values = d.get("algo", {})
-        kind = config_class(str(algo_values.get("algo", VM3ACConfig.algo)))
-        return cls(algo=_build(kind, algo_values), train=_build(TrainConfig, d.get("train", {})))
-
-
-def _build(kind, values: Mapping):
     names = {f.name for f in dataclasses.fields(kind)}
     unknown = set(values) - names
     if unknown:
         raise ValueError(
             f"{kind.__name__}: unknown field(s) {sorted(unknown)}; known {sorted(names)}"
         )
-    hints = typing.get_type_hints(kind)
-    return kind(**{k: _coerce(kind.__name__, k, v, hints[k]) for k, v in values.items()})
+    hints = _field_types(kind)
+    return kind(**{k: _read(kind.__name__, k, v, hints[k]) for k, v in values.items()})
 
 
-def _coerce(owner: str, name: str, value, hint):
+def _read_int(value) -> int:
+    """``value`` (an int, an integral float, or a decimal string like ``"2e5"``) as an exact int."""
+    if isinstance(value, bool):
+        raise ValueError(value)
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        if not value.is_integer():
+            raise ValueError(value)
+        return int(value)
+    if isinstance(value, str):
+        exact = decimal.Decimal(value.strip())  # raises decimal.InvalidOperation if not a number
+        if not exact.is_finite() or exact != exact.to_integral_value():
+            raise ValueError(value)
+        return int(exact)
+    raise ValueError(value)
+
+
+def _read(owner: str, name: str, value, hint):
     """Convert ``value`` (possibly a string from ``--set``) to the field's type, or raise."""
     try:
-        if hint is bool or hint == "bool":
-            if isinstance(value, str):
-                if value.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(value)
-                return value.lower() in ("true", "1")
-            return bool(value)
         if hint is int:
-            if isinstance(value, float) and not value.is_integer():
-                raise ValueError(value)
-            if isinstance(value, str):
-                return int(float(value)) if float(value).is_integer() else int(value)
-            return int(value)
+            return _read_int(value)
         if hint is float:
+            if isinstance(value, bool):
+                raise ValueError(value)
             return float(value)
         if hint is str:
             if not isinstance(value, str):
@@ -374,51 +534,7 @@ def _coerce(owner: str, name: str, value, hint):
         if typing.get_origin(hint) is tuple:
             if isinstance(value, str):
                 value = [v for v in value.replace("(", "").replace(")", "").split(",") if v.strip()]
-            return tuple(int(v) for v in value)
-    except (TypeError, ValueError):
+            return tuple(_read_int(v) for v in value)
+    except (TypeError, ValueError, ArithmeticError):
         raise ValueError(f"{owner}.{name}: cannot read {value!r} as {hint}") from None
     raise ValueError(f"{owner}.{name}: unsupported field type {hint}")
-
-
-def _algorithm_choice(algo: str, overrides: Mapping[str, object]) -> str:
-    """The algorithm name: ``algo``, unless an override sets ``algo`` (or ``algo.algo``)."""
-    chosen = overrides.get("algo.algo", overrides.get("algo", algo))
-    return str(chosen)
-
-
-def resolve_config(env: str, algo: str = "vm3ac", overrides: Mapping[str, object] | None = None):
-    """The run configuration for ``env`` and ``algo`` with ``field=value`` overrides.
-
-    A paper short name (``cn3``, ``pp2``, ...) selects beta and dim(z) of
-    Appendix E, as far as the algorithm has them: MADDPG takes neither,
-    MAVEN beta only (D-141); any other environment name uses the dataclass
-    defaults unless overridden.  Override keys are field names of the
-    algorithm's configuration class or of TrainConfig (unique across both)
-    or ``algo.<field>`` / ``train.<field>``.  Unknown names (including a
-    field another algorithm has, e.g. ``z_dim`` for MADDPG), wrong types and
-    out-of-range values raise ``ValueError``.
-    """
-    overrides = dict(overrides or {})
-    algo = _algorithm_choice(algo, overrides)
-    kind = config_class(algo)
-    algo_names = {f.name for f in dataclasses.fields(kind)}
-    train_names = {f.name for f in dataclasses.fields(TrainConfig)}
-    preset = {k: v for k, v in PAPER_PRESETS.get(env, {}).items() if k in algo_names}  # D-141
-    algo_values: dict[str, object] = {**preset, "algo": algo}
-    train_values: dict[str, object] = {"env": env}
-    for key, value in overrides.items():
-        scope, _, name = key.rpartition(".")
-        if scope not in ("", "algo", "train"):
-            raise ValueError(f"override {key!r}: scope must be 'algo.' or 'train.'")
-        if name in algo_names and scope in ("", "algo"):
-            algo_values[name] = value
-        elif name in train_names and scope in ("", "train"):
-            train_values[name] = value
-        else:
-            raise ValueError(
-                f"override {key!r}: unknown field for {kind.__name__} (algo {algo!r}) and "
-                f"TrainConfig; algorithm fields {sorted(algo_names)}, "
-                f"training fields {sorted(train_names)}"
-            )
-    algo_values["algo"] = algo
-    return RunConfig(_build(kind, algo_values), _build(TrainConfig, train_values))

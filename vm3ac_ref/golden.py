@@ -48,8 +48,8 @@ from threadpoolctl import threadpool_limits
 import vm3ac_ref
 from vm3ac_ref import maddpg, maven, update
 from vm3ac_ref._state import flatten_grads
-from vm3ac_ref.algorithms import algorithm_for
-from vm3ac_ref.config import ALGOS, RunConfig, VM3ACConfig, resolve_config
+from vm3ac_ref.algorithms import ALGOS, RunConfig, algorithm_for, resolve_config
+from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.evaluate import child_seed
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.io import atomic_write_bytes, write_json
@@ -650,7 +650,7 @@ def synthetic_latent(rng: np.random.Generator, batch_size: int, cfg) -> np.ndarr
 
     Drawn after the fields of :func:`synthetic_batch`, from the same stream.
     """
-    return rng.integers(0, cfg.n_latents, size=int(batch_size), dtype=INT_DTYPE)  # (B,)
+    return rng.integers(0, cfg.n_categories, size=int(batch_size), dtype=INT_DTYPE)  # (B,)
 
 
 def check_config(config: RunConfig) -> None:

@@ -26,16 +26,12 @@ D-110..D-117 of docs/decisions.md.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
 from vm3ac_ref._state import (
-    CHOICES,
     TrainState,
     adam_steps,
-    check_config_fields,
-    check_discount_fields,
     check_gradients,
     check_noise_request,
     flatten_grads,
@@ -45,6 +41,7 @@ from vm3ac_ref._state import (
     state_from_layouts,
     state_to_arrays,
 )
+from vm3ac_ref.config import MADDPGConfig
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import critic_target as sac_critic_target
 from vm3ac_ref.losses import value_loss
@@ -68,9 +65,7 @@ from vm3ac_ref.networks import (
 from vm3ac_ref.nn import MLPSpec
 
 __all__ = [
-    "ALGO",
     "LATENT_PER_EPISODE",
-    "MADDPGConfig",
     "compute_gradients",
     "init_state",
     "policy_act",
@@ -81,68 +76,9 @@ __all__ = [
     "update_step",
 ]
 
-ALGO = "maddpg"
 # The latent of MADDPG: none, so the training loop draws no per-episode latent.
 LATENT_PER_EPISODE = False
 OPTIMIZERS = ("actor", "critic")
-
-
-@dataclass(frozen=True)
-class MADDPGConfig:
-    """MADDPG hyper-parameters (table:app1 column "MADDPG"; D-110..D-117).
-
-    Attributes
-    ----------
-    algo : str
-        Always ``"maddpg"`` (the training loop dispatches on it).
-    gamma : float
-        Discount gamma; 0.99, table:app1.
-    lr : float
-        Adam learning rate of actors and critics; 3e-4, table:app1 (D-04).
-    tau : float
-        Target smoothing coefficient tau of both targets; 0.005, table:app1.
-    batch_size : int
-        Minibatch size B; 128, table:app1.
-    hidden : tuple of int
-        Hidden widths of every network; two layers of 128 ReLU units, table:app1.
-    explore_sigma : float
-        Std of the Gaussian exploration noise added to ``mu^i(o^i)`` during
-        collection, before clipping to [-1, 1]; 0.1 (D-111).
-    policy_reg : float
-        Weight of the penalty ``mean(pre^2)`` on the policy's pre-tanh output
-        in the actor loss; 0 (the original code's 1e-3 acts on Gumbel-softmax
-        logits of discrete actions, D-114).
-    target_update : str
-        ``per_step`` (Polyak after every gradient step, D-63, D-115) or
-        ``per_episode`` (the loop calls :func:`polyak_targets`).
-    dtype : str
-        Floating type of parameters and computation.
-    """
-
-    algo: str = ALGO
-    gamma: float = 0.99
-    lr: float = 3e-4
-    tau: float = 0.005
-    batch_size: int = 128
-    hidden: tuple[int, ...] = (128, 128)
-    explore_sigma: float = 0.1
-    policy_reg: float = 0.0
-    target_update: str = "per_step"
-    dtype: str = "float64"
-
-    def __post_init__(self) -> None:
-        check_config_fields(
-            self,
-            {"algo": (ALGO,), **CHOICES},
-            ("lr", "batch_size"),
-            ("explore_sigma", "policy_reg"),
-        )
-        check_discount_fields(self)
-
-    @property
-    def latent_dim(self) -> int:
-        """dim(z): MADDPG has no latent (policy_act takes ``z (B, 0)``)."""
-        return 0
 
 
 # ------------------------------------------------------------------ networks

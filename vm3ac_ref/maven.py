@@ -37,11 +37,8 @@ import numpy as np
 
 from vm3ac_ref._checks import check_float_array, check_shape
 from vm3ac_ref._state import (
-    CHOICES,
     TrainState,
     adam_steps,
-    check_config_fields,
-    check_discount_fields,
     check_gradients,
     check_noise_request,
     flatten_grads,
@@ -51,6 +48,7 @@ from vm3ac_ref._state import (
     state_from_layouts,
     state_to_arrays,
 )
+from vm3ac_ref.config import MAVENConfig
 from vm3ac_ref.distributions import (
     squashed_gaussian_backward,
     squashed_gaussian_log_prob,
@@ -81,10 +79,8 @@ from vm3ac_ref.networks import (
 from vm3ac_ref.nn import MLPSpec
 
 __all__ = [
-    "ALGO",
     "LATENT_PER_EPISODE",
     "MAVENBatch",
-    "MAVENConfig",
     "compute_gradients",
     "episode_latent",
     "init_state",
@@ -99,81 +95,9 @@ __all__ = [
     "with_latent",
 ]
 
-ALGO = "maven"
 # The training loop draws one latent per episode (episode_latent) and stores it.
 LATENT_PER_EPISODE = True
-LATENT_POLICIES = ("uniform", "learned")
 STEP_OPTIMIZERS = ("actor", "critic")  # what update_step moves; "latent" moves per episode
-
-
-@dataclass(frozen=True)
-class MAVENConfig:
-    """Continuous-action MAVEN hyper-parameters (Appendix F; D-118..D-129).
-
-    Attributes
-    ----------
-    algo : str
-        Always ``"maven"`` (the training loop dispatches on it).
-    beta : float
-        Temperature beta of the soft critics and the actor; the MA-SAC value of
-        the Appendix E table (0.1 = cn3, D-120).
-    n_latents : int
-        K, the number of values of the categorical latent; 2 (MAVEN's
-        ``noise_dim: 2`` in its noisemix configs, D-118).
-    mi_weight : float
-        lambda_MI, the weight of the discriminator's cross-entropy in the
-        actor objective; 1.0 (MAVEN's ``mi_loss: 1``, D-121).
-    latent_policy : str
-        ``uniform`` (MAVEN's default ``noise_bandit: False``) or ``learned``
-        (p_omega(z | x_0), REINFORCE per episode, D-119).
-    latent_entropy : float
-        eta, the weight of the exact entropy of p_omega in its loss; 0.001
-        (MAVEN's ``entropy_scaling``, D-119).
-    gamma, lr, tau, batch_size, hidden :
-        table:app1 values, as for every algorithm: 0.99, 3e-4, 0.005, 128, (128, 128).
-    target_update : str
-        ``per_step`` (D-63) or ``per_episode``.
-    log_std_min, log_std_max : float
-        Range of the policy's log-std (D-05).
-    dtype : str
-        Floating type of parameters and computation.
-    """
-
-    algo: str = ALGO
-    beta: float = 0.1
-    n_latents: int = 2
-    mi_weight: float = 1.0
-    latent_policy: str = "uniform"
-    latent_entropy: float = 0.001
-    gamma: float = 0.99
-    lr: float = 3e-4
-    tau: float = 0.005
-    batch_size: int = 128
-    hidden: tuple[int, ...] = (128, 128)
-    target_update: str = "per_step"
-    log_std_min: float = -5.0
-    log_std_max: float = 2.0
-    dtype: str = "float64"
-
-    def __post_init__(self) -> None:
-        choices = {"algo": (ALGO,), "latent_policy": LATENT_POLICIES, **CHOICES}
-        non_negative = ("beta", "mi_weight", "latent_entropy")
-        check_config_fields(self, choices, ("lr", "batch_size"), non_negative)
-        if not (isinstance(self.n_latents, int) and self.n_latents >= 2):
-            raise ValueError(f"MAVENConfig.n_latents: expected an int >= 2, got {self.n_latents!r}")
-        check_discount_fields(self)
-        if self.log_std_min >= self.log_std_max:
-            raise ValueError("MAVENConfig: expected log_std_min < log_std_max")
-
-    @property
-    def latent_dim(self) -> int:
-        """Width of the latent input of every network: K (the one-hot of z)."""
-        return self.n_latents
-
-    @property
-    def temperature(self) -> float:
-        """beta of the soft critics and the actor."""
-        return self.beta
 
 
 @dataclass(frozen=True)
@@ -196,13 +120,13 @@ def optimizers(cfg: MAVENConfig) -> tuple[str, ...]:
 
 # ------------------------------------------------------------------ networks
 def network_specs(dims: Dims, cfg: MAVENConfig) -> dict[str, tuple[MLPSpec, int]]:
-    """``{kind: (spec, stack size)}`` of every network (D-126); K = ``cfg.n_latents``.
+    """``{kind: (spec, stack size)}`` of every network (D-126); K = ``cfg.n_categories``.
 
     policy ``[o^i, z] -> [m, l_raw]`` (N); disc ``[x, a^1..a^N] -> K logits`` (1);
     q ``[x, a^1..a^N, z] -> 1`` (2N, ``Q^{i,k}`` at ``(k-1) N + i``); v ``[x, z] -> 1``
     (N); zpol ``x_0 -> K logits`` (1, only for ``latent_policy = "learned"``).
     """
-    N, O, A, X, K = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim, cfg.n_latents
+    N, O, A, X, K = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim, cfg.n_categories
     h = tuple(cfg.hidden)
     specs = {
         "policy": (MLPSpec(O + K, h, 2 * A, "none"), N),
@@ -245,7 +169,7 @@ def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: MAV
 def latent_input(latent, cfg: MAVENConfig) -> np.ndarray:
     """``onehot_K(z)`` of int latents ``latent (...)`` -> ``(..., K)`` in ``cfg.dtype`` (D-118)."""
     z = np.asarray(latent)
-    K = cfg.n_latents
+    K = cfg.n_categories
     if not np.issubdtype(z.dtype, np.integer):
         raise ValueError(f"latent: expected integers in [0, {K}), got dtype {z.dtype}")
     if np.any((z < 0) | (z >= K)):
@@ -452,7 +376,7 @@ def latent_probs(params: Mapping[str, FlatParams], x0: np.ndarray, cfg: MAVENCon
     Shapes: ``x0 (E, X)`` -> ``(probs (E, K), cache)``; ``cache`` is None for
     the uniform distribution.
     """
-    E, K = x0.shape[0], cfg.n_latents
+    E, K = x0.shape[0], cfg.n_categories
     if cfg.latent_policy == "uniform":
         return np.full((E, K), 1.0 / K, dtype=np.dtype(cfg.dtype)), None
     logits, cache = mlp_apply(params["latent"].group("zpol"), x0[None], "none")  # (1, E, K)
@@ -472,7 +396,7 @@ def episode_latent(rng: np.random.Generator, params, x0: np.ndarray, cfg: MAVENC
     probs, _ = latent_probs(params, x0[None], cfg)  # (1, K)
     u = rng.random()
     k = int(np.searchsorted(np.cumsum(probs[0]), u, side="right"))
-    return min(k, cfg.n_latents - 1)  # a cumulative sum rounded below 1 never yields K
+    return min(k, cfg.n_categories - 1)  # a cumulative sum rounded below 1 never yields K
 
 
 def latent_policy_loss(zpol: Mapping[str, np.ndarray], x0, latent, returns, eta: float):
@@ -529,7 +453,7 @@ def policy_act(actor: FlatParams, obs, z, eps, cfg: MAVENConfig, dims: Dims, mea
     ``mean=True`` returns ``tanh(m_k)``.  Shapes: ``obs (N, B, O)``,
     ``eps (N, B, A)`` -> ``(N, B, A)`` in (-1, 1).
     """
-    check_act_inputs(obs, z, eps, dims, cfg.n_latents, cfg.dtype)
+    check_act_inputs(obs, z, eps, dims, cfg.n_categories, cfg.dtype)
     _check_one_hot(z, "z")
     mu, log_std, _ = policy_forward(actor.group("policy"), policy_input(obs, z), cfg)
     return np.tanh(mu if mean else mu + np.exp(log_std) * eps)  # (N, B, A)

@@ -57,9 +57,8 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
-from vm3ac_ref.algorithms import Algorithm, algorithm_for
+from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for
 from vm3ac_ref.buffer import ReplayBuffer
-from vm3ac_ref.config import RunConfig
 from vm3ac_ref.envs.registry import env_names, make_array_env
 from vm3ac_ref.evaluate import (
     ENV_SEED_HIGH,
