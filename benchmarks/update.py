@@ -41,7 +41,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from vm3ac_ref.algorithms import resolve_config
-from vm3ac_ref.networks import Batch, Dims
+from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.optim import AdamConfig, adam_step
 from vm3ac_ref.train import tune_allocator
 from vm3ac_ref.update import compute_gradients, init_state, sample_noise, update_step

@@ -21,11 +21,12 @@ from numpy.polynomial.hermite_e import hermegauss
 
 from tests.product_game import ProductGame
 from vm3ac_ref import evaluate as E
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.networks import Dims, buffer_layouts
+from vm3ac_ref.networks import buffer_layouts
 from vm3ac_ref.train import env_dims
 from vm3ac_ref.update import init_state, policy_act
 

@@ -21,9 +21,11 @@ from tabular.evaluation import Objective, evaluate_state_values
 from tabular.games import coordination_game
 from tabular.information import exact_q
 from tabular.policies import LatentPolicy
+from tests.mlp_oracle import mlp_forward
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
-from vm3ac_ref.networks import Dims, network_specs
-from vm3ac_ref.nn import MLPSpec, mlp_forward, mlp_init
+from vm3ac_ref.networks import network_specs
+from vm3ac_ref.nn import MLPSpec, mlp_init
 
 GAMMA = 0.99  # table:app1
 # Exact linear solve of a one-state game: rounding only.

@@ -29,10 +29,10 @@ from scipy import integrate
 
 from tabular.games import coordination_game, expected_reward
 from tabular.policies import LatentPolicy, execution_joint
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import squashed_gaussian_sample
 from vm3ac_ref.evaluate import DecentralizedAgents, execution_seeds
-from vm3ac_ref.networks import Dims
 
 SLOPE_Z, SIGMA_EPS = 3.0, 0.3  # a^k = tanh(SLOPE_Z z_1 + SIGMA_EPS eps^k), notes E13
 # 300 probabilists' Gauss-Hermite nodes: the integrand tanh(3z) has poles at z = +-i pi/6,

@@ -12,10 +12,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.mlp_oracle import mlp_forward
 from tests.test_losses import cfg_small, make_problem
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import sample_actions
-from vm3ac_ref.nn import mlp_forward
 from vm3ac_ref.update import TrainState, compute_gradients
 
 SUM_ORDER_ATOL = 1e-12  # the same terms added in another order (float64)

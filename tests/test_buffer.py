@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import FIELDS, NO_LATENT, ReplayBuffer
-from vm3ac_ref.networks import Dims
 
 DIMS = Dims(n_agents=3, obs_dim=4, act_dim=2, x_dim=5)
 # Significance level of the uniformity test: a wrong sampler (e.g. one that

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
+from tests.mlp_oracle import mlp_forward
 from tests.product_game import ProductGame
 from vm3ac_ref import evaluate as E
 from vm3ac_ref import maddpg, maven
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
-from vm3ac_ref.networks import Dims
-from vm3ac_ref.nn import mlp_forward
 from vm3ac_ref.update import init_state
 
 CFG = VM3ACConfig(hidden=(8,), z_dim=3)

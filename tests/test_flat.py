@@ -12,8 +12,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.mlp_oracle import mlp_backward, mlp_forward
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.nn import MLPSpec, mlp_backward, mlp_forward, mlp_init
+from vm3ac_ref.nn import MLPSpec, mlp_init
 
 N_EXAMPLES = 30  # Hypothesis examples per property (runtime budget)
 

@@ -30,9 +30,10 @@ from scipy import special, stats
 from tests.gradcheck import GRAD_RTOL, grad_rel_errors
 from vm3ac_ref import golden
 from vm3ac_ref.algorithms import resolve_config
+from vm3ac_ref.batch import Dims, Noise
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import actor_loss
-from vm3ac_ref.networks import Dims, Noise, q_input, scalar_forward, stack_input
+from vm3ac_ref.networks import q_input, scalar_forward, stack_input
 from vm3ac_ref.train import new_run, train
 from vm3ac_ref.update import policy_act
 

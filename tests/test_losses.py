@@ -26,6 +26,8 @@ from tests.gradcheck import (
     numerical_grad,
     rel_error,
 )
+from tests.mlp_oracle import mlp_forward
+from vm3ac_ref.batch import Batch, Dims, Noise
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import squashed_gaussian_log_prob
 from vm3ac_ref.flat import FlatParams
@@ -46,8 +48,7 @@ from vm3ac_ref.losses import (
     sample_actions,
     value_loss,
 )
-from vm3ac_ref.networks import Batch, Dims, Noise, q_input
-from vm3ac_ref.nn import mlp_forward
+from vm3ac_ref.networks import q_input
 from vm3ac_ref.update import init_state, sample_noise
 
 N_EXAMPLES = 12  # Hypothesis examples per FD property (each runs ~40 loss evaluations)
@@ -232,7 +233,7 @@ def test_value_loss_gradient_matches_finite_differences(seed, algo):
     critic = state.params["critic"]
     v_hat = np.random.default_rng(seed).standard_normal((dims.n_agents, 4))
     v_in = batch.x if cfg.centralized else batch.obs
-    _, grads = value_loss(critic.group("v"), v_in, v_hat)
+    _, grads, _ = value_loss(critic.group("v"), v_in, v_hat)
 
     def f(theta):
         return float(value_loss(critic.with_flat(theta).group("v"), v_in, v_hat)[0].sum())
@@ -250,7 +251,7 @@ def test_critic_loss_gradient_matches_finite_differences(seed, algo):
     critic = state.params["critic"]
     q_hat = np.random.default_rng(seed).standard_normal((dims.n_agents, 4))
     q_in = q_input(batch.x, batch.obs, batch.actions, cfg.centralized)
-    loss, grads = critic_loss(critic.group("q"), q_in, q_hat)
+    loss, grads, _ = critic_loss(critic.group("q"), q_in, q_hat)
     assert loss.shape == (2, dims.n_agents)
 
     def f(theta):
@@ -293,9 +294,11 @@ def test_losses_are_batch_means_so_a_duplicated_batch_changes_nothing():
     np.testing.assert_allclose(l2, l1, rtol=MEAN_RTOL)
     np.testing.assert_allclose(as_flat(actor, g2), as_flat(actor, g1), rtol=1e-10, atol=1e-14)
     q_hat = np.arange(12.0).reshape(3, 4) / 7
-    qa, qg = critic_loss(critic.group("q"), q_input(batch.x, batch.obs, batch.actions, True), q_hat)
+    qa, qg, _ = critic_loss(
+        critic.group("q"), q_input(batch.x, batch.obs, batch.actions, True), q_hat
+    )
     q2 = q_input(batch2.x, batch2.obs, batch2.actions, True)
-    qa2, qg2 = critic_loss(critic.group("q"), q2, np.concatenate([q_hat, q_hat], 1))
+    qa2, qg2, _ = critic_loss(critic.group("q"), q2, np.concatenate([q_hat, q_hat], 1))
     np.testing.assert_allclose(qa2, qa, rtol=MEAN_RTOL)
     for k in qg:
         np.testing.assert_allclose(qg2[k], qg[k], rtol=1e-10, atol=1e-14)

@@ -1,9 +1,8 @@
-"""Tests of vm3ac_ref.networks: layouts, the fast MLP pass, input builders, validation.
+"""Tests of vm3ac_ref.networks and vm3ac_ref.batch: layouts, input builders, validation.
 
-Evidence used: the coordinator's :mod:`vm3ac_ref.nn` (``mlp_forward`` /
-``mlp_backward``) as an independent implementation of the same MLP; central
-finite differences of the partial backward (notes G3); plain Python loops
-over agents and partners for every batched input builder (D-68, D-69).
+Evidence used: plain Python loops over agents and partners for every batched
+input builder (D-68, D-69); the layouts' closed forms.  The MLP engine itself
+is tested in tests/test_nn.py.
 """
 
 from __future__ import annotations
@@ -15,18 +14,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.gradcheck import GRAD_RTOL, numerical_grad, rel_error
+from vm3ac_ref.batch import Batch, Dims, check_batch
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.networks import (
-    Batch,
-    Dims,
     action_columns,
     actor_q_input,
     buffer_layouts,
-    check_batch,
     init_networks,
-    mlp_apply,
-    mlp_backward_partial,
     network_specs,
     partner_index,
     policy_forward,
@@ -34,9 +28,8 @@ from vm3ac_ref.networks import (
     q_input,
     qxi_input,
 )
-from vm3ac_ref.nn import MLPSpec, mlp_backward, mlp_forward, mlp_init
+from vm3ac_ref.nn import MLPSpec, mlp_init
 
-SAME_MATH_ATOL = 1e-13  # mlp_apply vs nn.mlp_forward: identical products, in-place bias/ReLU
 N_EXAMPLES = 25  # Hypothesis examples per property (runtime budget)
 
 agents = st.integers(1, 4)
@@ -54,52 +47,6 @@ def _random_batch(rng, dims: Dims, B: int, dtype=np.float64) -> Batch:
         obs_next=rng.standard_normal((N, B, O)).astype(dtype),
         terminated=(rng.random(B) < 0.3).astype(dtype),
     )
-
-
-# ------------------------------------------------------------- fast MLP pass
-@settings(max_examples=N_EXAMPLES)
-@given(n=agents, b=st.integers(1, 9), seed=seeds, out_act=st.sampled_from(["none", "tanh"]))
-def test_mlp_apply_and_its_backward_equal_the_core_mlp(n, b, seed, out_act):
-    rng = np.random.default_rng(seed)
-    params = mlp_init(rng, MLPSpec(5, (7, 6), 3, out_act), n)
-    x = rng.standard_normal((n, b, 5))
-    y_core, cache_core = mlp_forward(params, x, out_act)
-    y, cache = mlp_apply(params, x, out_act)
-    np.testing.assert_allclose(y, y_core, rtol=0, atol=SAME_MATH_ATOL)
-    dy = rng.standard_normal(y.shape)
-    dx_core, g_core = mlp_backward(dy, cache_core)
-    rows = np.stack([rng.permutation(5)[:2] for _ in range(n)])  # (N, 2) arbitrary rows
-    dx, g = mlp_backward_partial(dy, cache, rows, True)
-    for k in g_core:
-        np.testing.assert_allclose(g[k], g_core[k], rtol=0, atol=SAME_MATH_ATOL)
-    expected_dx = np.take_along_axis(dx_core, rows[:, None, :], axis=2)  # (N, B, 2)
-    np.testing.assert_allclose(dx, expected_dx, rtol=0, atol=SAME_MATH_ATOL)
-
-
-def test_mlp_backward_partial_skips_only_what_it_is_told_to():
-    rng = np.random.default_rng(3)
-    params = mlp_init(rng, MLPSpec(4, (5,), 1), 2)
-    y, cache = mlp_apply(params, rng.standard_normal((2, 6, 4)))
-    dx, g = mlp_backward_partial(np.ones_like(y), cache, None, False)
-    assert dx is None and g == {}
-
-
-def test_mlp_backward_partial_input_rows_match_finite_differences():
-    """G3: the input gradient (needed for dQ/da^i and dmu_xi/da^i) against FD."""
-    rng = np.random.default_rng(11)
-    params = mlp_init(rng, MLPSpec(6, (8, 8), 2, "tanh"), 3)
-    x = rng.standard_normal((3, 4, 6))
-    w = rng.standard_normal((3, 4, 2))  # random upstream gradient
-    rows = np.array([[0, 5], [2, 3], [1, 4]])  # (N, R)
-
-    def f(x_flat):
-        return float((mlp_apply(params, x_flat.reshape(x.shape), "tanh")[0] * w).sum())
-
-    _, cache = mlp_apply(params, x, "tanh")
-    dx_rows, _ = mlp_backward_partial(w, cache, rows, False)
-    fd_full = numerical_grad(f, x.ravel().copy()).reshape(x.shape)  # (N, B, I)
-    fd_rows = np.take_along_axis(fd_full, rows[:, None, :], axis=2)  # (N, B, R)
-    assert rel_error(dx_rows, fd_rows) < GRAD_RTOL
 
 
 # ------------------------------------------------------------ input builders

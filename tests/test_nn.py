@@ -1,9 +1,10 @@
-"""Tests of vm3ac_ref.nn: stacked linear layers, activations and MLPs (notes Sec. 5, G1-G3).
+"""Tests of the MLP engine (vm3ac_ref.nn) and of its oracle (tests/mlp_oracle.py), G1-G3.
 
 Evidence used: central finite differences in float64 with a random upstream
-gradient (tests/gradcheck.py), an independent forward written as a plain loop
-over agents and samples, a loop of 1-agent networks against the stacked one,
-and the uniform law of decision D-03 checked with a KS test.
+gradient (tests/gradcheck.py) for the oracle's layers and MLP and for the
+engine; an independent forward written as a plain loop over agents and
+samples; a loop of 1-agent networks against the stacked one; the engine
+against the oracle; and the uniform law of decision D-03 checked with a KS test.
 """
 
 from __future__ import annotations
@@ -15,18 +16,16 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from tests.gradcheck import GRAD_RTOL, grad_rel_error, grad_rel_errors, numerical_grad, rel_error
-from vm3ac_ref.nn import (
-    MLPSpec,
+from tests.mlp_oracle import (
     linear_backward,
     linear_forward,
     mlp_backward,
     mlp_forward,
-    mlp_init,
     relu_backward,
     relu_forward,
-    tanh_backward,
     tanh_forward,
 )
+from vm3ac_ref.nn import MLPSpec, mlp_apply, mlp_backward_partial, mlp_init, tanh_backward
 
 KINK_MARGIN = 1e-4  # notes Sec. 5: FD steps (<~3e-5 in a pre-activation) never cross a ReLU kink
 LOOP_ATOL = 1e-12  # stacked vs per-agent matmul differ only by summation order (~1e-16 each)
@@ -36,6 +35,7 @@ VAR_RTOL = 0.03  # sample variance of 65536 uniforms: relative s.e. ~0.4%, 3% is
 CLOSED_FORM_RTOL = 1e-9  # FD of sin with h = 1e-6: truncation ~1e-12, round-off ~1e-10
 F32_TOL = 1e-5  # float32 forward vs float64: a few layers of ~6e-8 rounding each
 N_EXAMPLES = 30  # Hypothesis examples per property (runtime budget)
+SAME_MATH_ATOL = 1e-13  # engine vs oracle: identical products, in-place bias/ReLU
 
 agents = st.integers(1, 4)
 batch = st.integers(1, 16)
@@ -199,6 +199,80 @@ def test_mlp_gradients_have_parameter_shapes():
     dx, grads = mlp_backward(np.ones((3, 7, 2)), cache)
     assert dx.shape == (3, 7, 3)
     assert {k: g.shape for k, g in grads.items()} == spec.param_shapes(3)
+
+
+# ---------------------------------------------------- the engine vs the oracle
+@settings(max_examples=N_EXAMPLES)
+@given(n=agents, b=st.integers(1, 9), seed=seeds, out_act=st.sampled_from(["none", "tanh"]))
+def test_mlp_apply_and_its_backward_equal_the_oracle(n, b, seed, out_act):
+    rng = np.random.default_rng(seed)
+    params = mlp_init(rng, MLPSpec(5, (7, 6), 3, out_act), n)
+    x = rng.standard_normal((n, b, 5))
+    y_core, cache_core = mlp_forward(params, x, out_act)
+    y, cache = mlp_apply(params, x, out_act)
+    np.testing.assert_allclose(y, y_core, rtol=0, atol=SAME_MATH_ATOL)
+    dy = rng.standard_normal(y.shape)
+    dx_core, g_core = mlp_backward(dy, cache_core)
+    rows = np.stack([rng.permutation(5)[:2] for _ in range(n)])  # (N, 2) arbitrary rows
+    dx, g = mlp_backward_partial(dy, cache, rows, True)
+    for k in g_core:
+        np.testing.assert_allclose(g[k], g_core[k], rtol=0, atol=SAME_MATH_ATOL)
+    expected_dx = np.take_along_axis(dx_core, rows[:, None, :], axis=2)  # (N, B, 2)
+    np.testing.assert_allclose(dx, expected_dx, rtol=0, atol=SAME_MATH_ATOL)
+
+
+def test_mlp_backward_partial_skips_only_what_it_is_told_to():
+    rng = np.random.default_rng(3)
+    params = mlp_init(rng, MLPSpec(4, (5,), 1), 2)
+    y, cache = mlp_apply(params, rng.standard_normal((2, 6, 4)))
+    dx, g = mlp_backward_partial(np.ones_like(y), cache, None, False)
+    assert dx is None and g == {}
+
+
+def test_mlp_backward_partial_input_rows_match_finite_differences():
+    """G3: the input gradient (needed for dQ/da^i and dmu_xi/da^i) against FD."""
+    rng = np.random.default_rng(11)
+    params = mlp_init(rng, MLPSpec(6, (8, 8), 2, "tanh"), 3)
+    x = rng.standard_normal((3, 4, 6))
+    w = rng.standard_normal((3, 4, 2))  # random upstream gradient
+    rows = np.array([[0, 5], [2, 3], [1, 4]])  # (N, R)
+
+    def f(x_flat):
+        return float((mlp_apply(params, x_flat.reshape(x.shape), "tanh")[0] * w).sum())
+
+    _, cache = mlp_apply(params, x, "tanh")
+    dx_rows, _ = mlp_backward_partial(w, cache, rows, False)
+    fd_full = numerical_grad(f, x.ravel().copy()).reshape(x.shape)  # (N, B, I)
+    fd_rows = np.take_along_axis(fd_full, rows[:, None, :], axis=2)  # (N, B, R)
+    assert rel_error(dx_rows, fd_rows) < GRAD_RTOL
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(
+    n=agents,
+    b=batch,
+    dims=st.tuples(width, width, width),
+    out_act=st.sampled_from(["none", "tanh"]),
+    seed=seeds,
+)
+def test_mlp_apply_backward_matches_finite_differences(n, b, dims, out_act, seed):
+    """G3 on the engine itself: every parameter and the full input, against differences."""
+    in_dim, hidden, out_dim = dims
+    rng = np.random.default_rng(seed)
+    spec = MLPSpec(in_dim, (hidden, hidden), out_dim, out_act)
+    arrays = {**mlp_init(rng, spec, n), "x": rng.standard_normal((n, b, in_dim))}
+    params = {k: v for k, v in arrays.items() if k != "x"}
+    assume(all(np.min(np.abs(z)) >= KINK_MARGIN for z in _hidden_preacts(params, arrays["x"])))
+    G = rng.standard_normal((n, b, out_dim))  # (N, B, O)
+
+    def loss(a):
+        return np.sum(G * mlp_apply({k: v for k, v in a.items() if k != "x"}, a["x"], out_act)[0])
+
+    _, cache = mlp_apply(params, arrays["x"], out_act)
+    all_rows = np.broadcast_to(np.arange(in_dim), (n, in_dim))  # every input column
+    dx, grads = mlp_backward_partial(G, cache, all_rows, True)
+    errors = grad_rel_errors(loss, arrays, {**grads, "x": dx}, rng)
+    assert max(errors.values()) <= GRAD_RTOL, errors
 
 
 # --------------------------------------------------------- harness controls

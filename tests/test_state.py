@@ -13,8 +13,8 @@ import pytest
 from vm3ac_ref import _state as S
 from vm3ac_ref import maddpg, maven, update
 from vm3ac_ref.algorithms import resolve_config
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.networks import Dims
 from vm3ac_ref.optim import AdamConfig, adam_step
 
 DIMS = Dims(3, 4, 2, 9)

@@ -23,7 +23,7 @@ torch = pytest.importorskip("torch")
 
 from vm3ac_ref import golden  # noqa: E402
 from vm3ac_ref.algorithms import resolve_config  # noqa: E402
-from vm3ac_ref.networks import Dims  # noqa: E402
+from vm3ac_ref.batch import Dims  # noqa: E402
 
 PORT_PATH = Path(__file__).resolve().parents[1] / "examples" / "torch_port" / "port.py"
 DIMS = Dims(n_agents=3, obs_dim=5, act_dim=2, x_dim=7)

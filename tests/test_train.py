@@ -7,6 +7,7 @@ import pytest
 from threadpoolctl import threadpool_info
 
 import vm3ac_ref
+from tests.mlp_oracle import mlp_forward
 from tests.product_game import ProductGame
 from vm3ac_ref import algorithms, maven
 from vm3ac_ref import train as T
@@ -14,7 +15,6 @@ from vm3ac_ref.algorithms import ALGOS, resolve_config
 from vm3ac_ref.config import PAPER_PRESETS
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.io import from_json_array, read_csv, read_json, read_npz
-from vm3ac_ref.nn import mlp_forward
 
 PRODUCT = "tests.product_game:parallel_env"
 # Tiny networks and short schedules: a step of every test run costs ~1 ms.

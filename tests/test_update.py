@@ -2,7 +2,7 @@
 
 Evidence used: an independent re-implementation of one whole step written as
 plain loops over agents and partners with 1-agent networks of the core
-(``nn.mlp_forward`` / ``nn.mlp_backward``, the distributions' primitives,
+(``tests/mlp_oracle.py``: ``mlp_forward`` / ``mlp_backward``, the distributions' primitives,
 ``optim.adam_step``); the Polyak closed form (notes G14); bitwise
 determinism and immutability; the float64 step as a reference for float32.
 """
@@ -14,7 +14,9 @@ import dataclasses
 import numpy as np
 import pytest
 
+from tests.mlp_oracle import mlp_backward, mlp_forward
 from tests.test_losses import cfg_small, make_problem
+from vm3ac_ref.batch import Noise
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import (
     clamp_log_std,
@@ -25,8 +27,7 @@ from vm3ac_ref.distributions import (
     squashed_gaussian_sample,
 )
 from vm3ac_ref.losses import actor_loss, critic_loss, sample_actions, value_loss
-from vm3ac_ref.networks import Noise, q_input
-from vm3ac_ref.nn import mlp_backward, mlp_forward
+from vm3ac_ref.networks import q_input
 from vm3ac_ref.optim import AdamConfig, adam_step
 from vm3ac_ref.update import (
     TrainState,
@@ -274,8 +275,8 @@ def test_each_optimizer_receives_only_its_own_losses_from_one_snapshot():
     _, g_pi, _ = actor_loss(actor, critic, batch.obs, batch.x, noise, cfg, dims)
     for name, g in g_pi.items():
         np.testing.assert_array_equal(grads["actor"][name], g)
-    _, g_v = value_loss(critic.group("v"), batch.x, losses["v_hat"])
-    _, g_q = critic_loss(
+    _, g_v, _ = value_loss(critic.group("v"), batch.x, losses["v_hat"])
+    _, g_q, _ = critic_loss(
         critic.group("q"), q_input(batch.x, batch.obs, batch.actions, True), losses["q_hat"]
     )
     for name, g in {

@@ -84,13 +84,6 @@ def check_noise_request(rng: np.random.Generator, batch_size: int) -> int:
 
 
 # ------------------------------------------------------------ initial state
-def pack_buffers(
-    arrays: Mapping[str, np.ndarray], layouts: Mapping[str, Mapping]
-) -> dict[str, FlatParams]:
-    """One flat buffer per layout, copying its tensors from ``arrays`` (layout order)."""
-    return {b: FlatParams.from_arrays({k: arrays[k] for k in lay}) for b, lay in layouts.items()}
-
-
 def initial_state(buffers: Mapping[str, FlatParams], optimizers) -> TrainState:
     """``params`` = the ``optimizers`` buffers, ``target`` = ``buffers["target"]``, zero Adam."""
     params = {k: buffers[k] for k in optimizers}

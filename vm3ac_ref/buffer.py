@@ -3,7 +3,7 @@
 One array per field, allocated once at the full capacity C (``np.zeros``,
 whose pages the OS commits only as they are written), with the agents as the
 leading axis of per-agent fields so a sampled minibatch is already in the
-``(N, B, .)`` layout of :class:`vm3ac_ref.networks.Batch`.  When the buffer
+``(N, B, .)`` layout of :class:`vm3ac_ref.batch.Batch`.  When the buffer
 is full the oldest transition is overwritten (a ring).  Sampling is uniform
 over the stored transitions, with replacement (decision D-91).
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from vm3ac_ref._checks import check_float_array, check_shape
-from vm3ac_ref.networks import Batch, Dims
+from vm3ac_ref.batch import Batch, Dims
 
 # Stored fields in checkpoint order; "truncated" is kept for the record (a
 # time-limit end bootstraps, so it never enters a loss); "latent" is the

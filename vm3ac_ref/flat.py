@@ -109,3 +109,10 @@ class FlatParams:
                     f"assign: {name} expected shape {self.views[name].shape}, got {g.shape}"
                 )
             self.views[name][...] = g
+
+
+def pack_buffers(
+    arrays: Mapping[str, np.ndarray], layouts: Mapping[str, Mapping]
+) -> dict[str, FlatParams]:
+    """One flat buffer per layout, copying its tensors from ``arrays`` (layout order)."""
+    return {b: FlatParams.from_arrays({k: arrays[k] for k in lay}) for b, lay in layouts.items()}

@@ -49,18 +49,14 @@ import vm3ac_ref
 from vm3ac_ref import maddpg, maven, update
 from vm3ac_ref._state import flatten_grads
 from vm3ac_ref.algorithms import ALGOS, RunConfig, algorithm_for, resolve_config
+from vm3ac_ref.batch import Batch, Dims, Noise, n_latents
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.evaluate import child_seed
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.io import atomic_write_bytes, write_json
 from vm3ac_ref.losses import actor_loss
 from vm3ac_ref.networks import (
-    Batch,
-    Dims,
-    Noise,
     latent_stack,
-    mlp_apply,
-    n_latents,
     policy_forward,
     policy_input,
     q_input,
@@ -69,6 +65,7 @@ from vm3ac_ref.networks import (
     stack_input,
     v_input,
 )
+from vm3ac_ref.nn import mlp_apply
 from vm3ac_ref.optim import AdamConfig
 from vm3ac_ref.update import TrainState, compute_gradients
 

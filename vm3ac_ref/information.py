@@ -29,7 +29,8 @@ from vm3ac_ref.distributions import (
     squashed_gaussian_backward,
     squashed_gaussian_log_prob,
 )
-from vm3ac_ref.networks import mlp_apply, mlp_backward_partial, partner_index, qxi_input
+from vm3ac_ref.networks import partner_index, qxi_input
+from vm3ac_ref.nn import mlp_apply, mlp_backward_partial
 
 ESTIMATORS = ("conditional", "nce")
 
@@ -60,6 +61,15 @@ def log_q_pairs(
     rows = 2 * obs.shape[-1] + np.arange(a_dim)  # a^i rows of the q_xi input, (A,)
     cache = (mlp_cache, tgt, mu, sigma_q, np.broadcast_to(rows, (n, a_dim)))
     return lam.reshape(n, n - 1, b), cache
+
+
+def log_q_pair_means(cache, n_agents: int) -> np.ndarray:
+    """The means ``mu^{i->j}`` a :func:`log_q_pairs` pass used, ``(N, N-1, B, A)`` (a view).
+
+    ``[i, m]`` is agent i's prediction of its partner ``partners[i, m]``.
+    """
+    mu = cache[2]  # (N, (N-1) B, A), partner-major
+    return mu.reshape(n_agents, n_agents - 1, -1, mu.shape[-1])
 
 
 def log_q_pairs_backward(d_lam: np.ndarray, cache) -> tuple[dict[str, np.ndarray], np.ndarray]:

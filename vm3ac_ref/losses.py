@@ -14,34 +14,34 @@ L latents per transition (1 except for the ``nce`` estimator).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
+from vm3ac_ref.batch import Dims, Noise
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import squashed_gaussian_sample
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.information import (
     log_pi_backward,
     log_pi_estimate,
+    log_q_pair_means,
     log_q_pairs,
     log_q_pairs_backward,
     term_a,
 )
 from vm3ac_ref.networks import (
-    Dims,
-    Noise,
     action_columns,
     actor_q_input,
     agent_slice,
     latent_stack,
-    mlp_backward_partial,
     policy_backward,
     policy_forward,
     policy_input,
     scalar_forward,
     stack_input,
 )
+from vm3ac_ref.nn import mlp_backward_partial
+from vm3ac_ref.records import ActorConstants, ActorRecord
 
 
 # ------------------------------------------------------------------ value V
@@ -60,19 +60,19 @@ def value_target(
 
 def value_loss(
     v: Mapping[str, np.ndarray], v_in: np.ndarray, v_hat: np.ndarray
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """eq:practical_value (Sec. 4.1): ``L_V(psi^i) = (1/B) sum_b (V_psi^i(x_b) - V_hat^i_b)^2 / 2``.
 
     ``v``: the stacked value nets (``critic.group("v")``); ``v_in``: ``x (B, X)``
     shared, or ``o (N, B, O)`` for I-SAC; ``v_hat (N, B)`` is a constant (notes G10).
-    Returns ``(loss (N,), grads of v)``.
+    Returns ``(loss (N,), grads of v, values V^i(x_b) (N, B))``.
     """
     n, b = v_hat.shape
     values, cache = scalar_forward(v, stack_input(v_in, n))  # (N, B)
     resid = values - v_hat  # (N, B)
     loss = 0.5 * np.mean(resid * resid, axis=1)  # (N,)
     _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True)
-    return loss, grads
+    return loss, grads, values
 
 
 # ---------------------------------------------------------------- critics Q
@@ -90,65 +90,32 @@ def critic_target(
 
 def critic_loss(
     q: Mapping[str, np.ndarray], q_in: np.ndarray, q_hat: np.ndarray
-) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """eq:loss_critic1 (Sec. 4.1), both critics: ``L_Q(theta^{i,k}) = mean_b (Q - Q_hat)^2 / 2``.
 
     ``q``: the 2N stacked critics (``critic.group("q")``, ``Q^{i,k}`` at
     ``(k-1) N + i``); ``q_in``: ``[x, a]`` with buffer actions, ``(B, X + N A)``
     shared or ``(N, B, O + A)`` for I-SAC; ``q_hat (N, B)`` a constant (notes G11).
-    Returns ``(loss (2, N), grads of q)``.
+    Returns ``(loss (2, N), grads of q, values (2, N, B))``, ``values[k-1, i]
+    = Q^{i,k}(x_b, a_b)``.
     """
     n, b = q_hat.shape
     values, cache = scalar_forward(q, stack_input(q_in, 2 * n))  # (2N, B)
     resid = values - np.concatenate([q_hat, q_hat], axis=0)  # (2N, B)
     loss = 0.5 * np.mean(resid * resid, axis=1).reshape(2, n)  # (2, N)
     _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True)
-    return loss, grads
+    return loss, grads, values.reshape(2, n, b)
 
 
 # -------------------------------------------------------------------- actor
-@dataclass(frozen=True)
-class ActorConstants:
-    """The stop-gradient inputs of eq:loss_actor_va (notes 1.4 item 7, 1.5 item 5).
-
-    Attributes
-    ----------
-    a_sg : (N, B, A)
-        ``sg(a~)``: the other agents' actions inside agent i's critic and the
-        predicted actions of term (b).
-    lam_a : (N, N-1, B)
-        Term (a) ``lambda^{i|j}`` per agent and partner (a value, never a gradient).
-    """
-
-    a_sg: np.ndarray
-    lam_a: np.ndarray
-
-
-@dataclass(frozen=True)
-class ActorAux:
-    """Fresh-sample quantities of the actor pass, reused by the V target (D-70).
-
-    ``actions (N, B, A)`` = a~; ``log_pi (N, B)``; ``q1, q2 (N, B)`` = both
-    critics at the actor's input (= ``(x, a~)`` when no constants were given);
-    ``lam (N, N-1, B)`` = term (b) values; ``mi (N, B)`` = M^i; ``const`` used.
-    """
-
-    actions: np.ndarray
-    log_pi: np.ndarray
-    q1: np.ndarray
-    q2: np.ndarray
-    lam: np.ndarray
-    mi: np.ndarray
-    const: ActorConstants
-
-
 def sample_actions(policy: Mapping[str, np.ndarray], obs: np.ndarray, noise: Noise, cfg):
     """eq:monte_policy (Sec. 4.1): reparameterised actions and the ``log pi`` estimate.
 
     ``a~^k = tanh(m_k + exp(l_k) eps^k)`` with ``[m_k, l_k]`` the heads at
     ``[o^k, z]``; the heads are also evaluated at ``z_extra`` for ``nce``
     (one batched pass over the L latents).  Shapes: ``obs (N, B, O)`` ->
-    ``a (N, B, A)``, ``log_pi (N, B)``; returns ``(a, log_pi, cache)``.
+    ``a (N, B, A)``, ``log_pi (N, B)``; returns ``(a, log_pi, cache)``; the
+    cache's last element is ``(mu, log_std (N, L, B, A), u (N, B, A))``.
     """
     n, b, _ = obs.shape
     z_all = latent_stack(noise)  # (L, B, Z)
@@ -159,13 +126,13 @@ def sample_actions(policy: Mapping[str, np.ndarray], obs: np.ndarray, noise: Noi
     mu4 = mu.reshape(n, n_lat, b, -1)  # (N, L, B, A)
     ls4 = log_std.reshape(n, n_lat, b, -1)  # (N, L, B, A)
     log_pi, e_cache = log_pi_estimate(mu4, ls4, noise.eps, cfg.entropy_estimator)  # (N, B)
-    a, _ = squashed_gaussian_sample(mu4[:, 0], ls4[:, 0], noise.eps)  # (N, B, A)
-    return a, log_pi, (p_cache, e_cache)
+    a, u = squashed_gaussian_sample(mu4[:, 0], ls4[:, 0], noise.eps)  # (N, B, A)
+    return a, log_pi, (p_cache, e_cache, (mu4, ls4, u))
 
 
 def sample_actions_backward(d_a: np.ndarray, d_logp: np.ndarray, cache) -> dict[str, np.ndarray]:
     """Policy gradients of :func:`sample_actions` from ``d_a (N, B, A)`` and ``d_logp (N, B)``."""
-    p_cache, e_cache = cache
+    p_cache, e_cache, _ = cache
     d_mu4, d_ls4 = log_pi_backward(d_a, d_logp, e_cache)  # (N, L, B, A)
     n, n_lat, b, a_dim = d_mu4.shape
     shape = (n, n_lat * b, a_dim)
@@ -182,18 +149,23 @@ def _actor_forward(actor: FlatParams, critic: FlatParams, obs, x, noise, cfg, di
     q1, c1 = scalar_forward(agent_slice(q_all, slice(0, n)), inp)  # (N, B)
     q2, c2 = scalar_forward(agent_slice(q_all, slice(n, 2 * n)), inp)  # (N, B)
     lam = np.zeros((n, n - 1, a.shape[1]), a.dtype)  # (N, N-1, B)
-    q_cache = None
+    q_cache, qxi_mean = None, None
     if cfg.uses_mi:
         lam, q_cache = log_q_pairs(actor.group("qxi"), obs, a, a_sg, cfg.sigma_q)  # term (b)
+        qxi_mean = log_q_pair_means(q_cache, n)  # (N, N-1, B, A)
     lam_a = term_a(lam) if const is None else const.lam_a  # term (a): a value only
     q_actor = q1 if cfg.actor_q == "q1" else np.minimum(q1, q2)  # D-75
     mi = (lam_a + lam).sum(axis=1)  # M^i = sum_j [lambda^{i|j} + lambda^{j|i}], (N, B)
     per_b = -q_actor + beta * log_pi - c * mi  # (N, B)
-    aux = ActorAux(a, log_pi, q1, q2, lam, mi, ActorConstants(a_sg, lam_a))
+    mu4, ls4, u = s_cache[2]
+    const_used = ActorConstants(a_sg, lam_a)
+    aux = ActorRecord(mu4, ls4, u, a, log_pi, q1, q2, qxi_mean, lam, mi, const_used)
     return per_b.mean(axis=1), aux, (s_cache, c1, c2, q_cache)
 
 
-def _actor_backward(aux: ActorAux, caches, cfg: VM3ACConfig, dims: Dims) -> dict[str, np.ndarray]:
+def _actor_backward(
+    aux: ActorRecord, caches, cfg: VM3ACConfig, dims: Dims
+) -> dict[str, np.ndarray]:
     """Gradients of eq:loss_actor_va w.r.t. phi^i (policy) and xi^i (q_xi), term (b) only."""
     s_cache, c1, c2, q_cache = caches
     n, b = aux.log_pi.shape
@@ -228,7 +200,7 @@ def actor_loss(
     cfg: VM3ACConfig,
     dims: Dims,
     const: ActorConstants | None = None,
-) -> tuple[np.ndarray, dict[str, np.ndarray], ActorAux]:
+) -> tuple[np.ndarray, dict[str, np.ndarray], ActorRecord]:
     """eq:loss_actor_va with eq:qxiiij (Sec. 4.1), minimised jointly over (phi^i, xi^i).
 
     ``L^i = (1/B) sum_b [ -Q^{i,1}(x_b, a~^i_b(phi^i), sg(a~^{-i}_b))
@@ -241,7 +213,8 @@ def actor_loss(
     passing ``const`` freezes them (the surrogate whose derivative the
     gradients are, notes G7-G8).
     Shapes: ``obs (N, B, O)``, ``x (B, X)`` -> ``(loss (N,), grads, aux)``;
-    ``grads`` is keyed ``"policy/W0", ..., "qxi/W0", ...`` like the actor buffer.
+    ``grads`` is keyed ``"policy/W0", ..., "qxi/W0", ...`` like the actor buffer;
+    ``aux`` is the :class:`ActorRecord` of the pass.
     """
     loss, aux, caches = _actor_forward(actor, critic, obs, x, noise, cfg, dims, const)
     return loss, _actor_backward(aux, caches, cfg, dims), aux

@@ -41,31 +41,27 @@ from vm3ac_ref._state import (
     state_from_layouts,
     state_to_arrays,
 )
+from vm3ac_ref.batch import Batch, Dims, Noise, check_act_inputs, check_batch, check_fields
 from vm3ac_ref.config import MADDPGConfig
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import critic_target as sac_critic_target
 from vm3ac_ref.losses import value_loss
 from vm3ac_ref.networks import (
-    Batch,
-    Dims,
-    Noise,
     action_columns,
     actor_q_input,
-    check_act_inputs,
-    check_batch,
-    check_fields,
     init_buffers,
-    mlp_apply,
-    mlp_backward_partial,
     q_input,
     scalar_forward,
     stack_input,
     stack_layouts,
 )
-from vm3ac_ref.nn import MLPSpec
+from vm3ac_ref.nn import MLPSpec, mlp_apply, mlp_backward_partial
+from vm3ac_ref.records import MADDPGActorRecord, MADDPGRecord
 
 __all__ = [
     "LATENT_PER_EPISODE",
+    "MADDPGRecord",
+    "apply_gradients",
     "compute_gradients",
     "init_state",
     "policy_act",
@@ -131,6 +127,17 @@ def policy_forward(policy: Mapping[str, np.ndarray], obs: np.ndarray):
 
 
 # --------------------------------------------------------------------- losses
+def target_action_values(target: FlatParams, batch: Batch, dims: Dims):
+    """``a' = mu'(o')`` and ``Q'^i(x', a')`` from the target networks only (D-112).
+
+    Shapes: ``batch`` as in :class:`Batch` -> ``(a_next (N, B, A), q_next (N, B))``.
+    """
+    a_next, _, _ = policy_forward(target.group("policy"), batch.obs_next)  # (N, B, A)
+    q_in = q_input(batch.x_next, batch.obs_next, a_next, True)  # (B, X + N A)
+    q_next, _ = scalar_forward(target.group("q"), stack_input(q_in, dims.n_agents))  # (N, B)
+    return a_next, q_next
+
+
 def critic_target(target: FlatParams, batch: Batch, cfg: MADDPGConfig, dims: Dims) -> np.ndarray:
     """Critic target of MADDPG (Lowe et al. 2017, Sec. 4.1), target networks only (D-112).
 
@@ -138,24 +145,28 @@ def critic_target(target: FlatParams, batch: Batch, cfg: MADDPGConfig, dims: Dim
     a truncation has ``d = 0`` and bootstraps.  ``target`` holds ``policy/*``
     (mu') and ``q/*`` (Q').  Shapes: ``batch`` as in :class:`Batch` -> ``(N, B)``.
     """
-    a_next, _, _ = policy_forward(target.group("policy"), batch.obs_next)  # (N, B, A)
-    q_in = q_input(batch.x_next, batch.obs_next, a_next, True)  # (B, X + N A)
-    q_next, _ = scalar_forward(target.group("q"), stack_input(q_in, dims.n_agents))  # (N, B)
+    _, q_next = target_action_values(target, batch, dims)  # (N, B)
     return sac_critic_target(batch.rewards, batch.terminated, q_next, cfg.gamma)  # (N, B)
+
+
+def critic_regression(q: Mapping[str, np.ndarray], batch: Batch, y: np.ndarray):
+    """Critic loss of MADDPG (Lowe et al. 2017, Sec. 4.1) with the factor 1/2 (D-114).
+
+    ``L(theta^i) = (1/B) sum_b (Q^i(x_b, a^1_b, ..., a^N_b) - y^i_b)^2 / 2``,
+    buffer actions, ``y (N, B)`` a constant.  This is the regression of
+    :func:`vm3ac_ref.losses.value_loss` on a stack of N scalar heads, so that
+    function computes it.  Returns ``(loss (N,), grads of q, Q^i(x_b, a_b) (N, B))``.
+    """
+    q_in = q_input(batch.x, batch.obs, batch.actions, True)  # (B, X + N A)
+    return value_loss(q, q_in, y)
 
 
 def critic_loss(
     q: Mapping[str, np.ndarray], batch: Batch, y: np.ndarray
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Critic loss of MADDPG (Lowe et al. 2017, Sec. 4.1) with the factor 1/2 (D-114).
-
-    ``L(theta^i) = (1/B) sum_b (Q^i(x_b, a^1_b, ..., a^N_b) - y^i_b)^2 / 2``,
-    buffer actions, ``y (N, B)`` a constant.  Returns ``(loss (N,), grads of q)``.
-    This is the regression of :func:`vm3ac_ref.losses.value_loss` on a stack of
-    N scalar heads, so that function computes it.
-    """
-    q_in = q_input(batch.x, batch.obs, batch.actions, True)  # (B, X + N A)
-    return value_loss(q, q_in, y)
+    """:func:`critic_regression` without the values: ``(loss (N,), grads of q)``."""
+    loss, grads, _ = critic_regression(q, batch, y)
+    return loss, grads
 
 
 def actor_loss(
@@ -164,14 +175,14 @@ def actor_loss(
     batch: Batch,
     cfg: MADDPGConfig,
     dims: Dims,
-) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
+) -> tuple[np.ndarray, dict[str, np.ndarray], MADDPGActorRecord]:
     """Actor loss of MADDPG (Lowe et al. 2017, Sec. 4.1), the deterministic policy gradient.
 
     ``L(phi^i) = (1/B) sum_b [ -Q^i(x_b, a^1_b, .., mu^i(o^i_b), .., a^N_b)
     + policy_reg * mean_A(pre^i_b ^ 2) ]`` with the other agents' actions
     ``a^j_b`` from the buffer (D-113) and the critics frozen: their gradient
     is never formed.  ``grad phi^i = -(1/B) sum_b dmu/dphi^T dQ^i/da^i + ...``.
-    Returns ``(loss (N,), grads of policy, q_actor (N, B))``.
+    Returns ``(loss (N,), grads of policy, MADDPGActorRecord(pre, mu, q))``.
     """
     n, b, a_dim = batch.actions.shape
     mu, pre, p_cache = policy_forward(policy, batch.obs)  # (N, B, A)
@@ -184,13 +195,13 @@ def actor_loss(
     d_mu, _ = mlp_backward_partial(d_q, q_cache, cols, param_grads=False)  # (N, B, A)
     d_pre = d_mu * (1.0 - mu * mu) + cfg.policy_reg * 2.0 * pre / (b * a_dim)  # (N, B, A)
     _, grads = mlp_backward_partial(d_pre, p_cache, None, True)
-    return loss, grads, q_val
+    return loss, grads, MADDPGActorRecord(pre, mu, q_val)
 
 
 # ----------------------------------------------------------------- gradients
 def compute_gradients(
     state: TrainState, batch: Batch, noise: Noise, cfg: MADDPGConfig, dims: Dims
-) -> tuple[dict[str, FlatParams], dict[str, np.ndarray]]:
+) -> tuple[dict[str, FlatParams], MADDPGRecord]:
     """Both losses and their gradients from one parameter snapshot (D-115).
 
     ``noise`` is the empty value of :func:`sample_noise` (unused, D-117; the
@@ -198,16 +209,15 @@ def compute_gradients(
 
     Returns ``(grads, losses)``: ``grads["actor"]`` is the gradient of the
     actor loss w.r.t. ``policy/*`` only, ``grads["critic"]`` that of the
-    critic loss w.r.t. ``q/*`` only; ``losses`` holds ``loss_actor (N,)``,
-    ``loss_q (N,)``, ``y (N, B)``, ``q_actor (N, B)``.
+    critic loss w.r.t. ``q/*`` only; ``record`` is the :class:`MADDPGRecord`
+    of the step (``record["y"]`` etc. read its fields by name).
     """
     actor, critic = state.params["actor"], state.params["critic"]
     with np.errstate(all="ignore"):  # overflow is reported below, by name
-        y = critic_target(state.target, batch, cfg, dims)  # (N, B)
-        loss_q, g_q = critic_loss(critic.group("q"), batch, y)
-        loss_pi, g_pi, q_actor = actor_loss(
-            actor.group("policy"), critic.group("q"), batch, cfg, dims
-        )
+        a_next, q_next = target_action_values(state.target, batch, dims)  # (N, B, A), (N, B)
+        y = sac_critic_target(batch.rewards, batch.terminated, q_next, cfg.gamma)  # (N, B)
+        loss_q, g_q, q_buf = critic_regression(critic.group("q"), batch, y)
+        loss_pi, g_pi, act = actor_loss(actor.group("policy"), critic.group("q"), batch, cfg, dims)
     for name, value in (("loss_q", loss_q), ("loss_actor", loss_pi)):
         raise_if_nonfinite(name, value)
     grads = {
@@ -216,7 +226,8 @@ def compute_gradients(
     }
     for buf, g in grads.items():
         check_gradients(buf, g, dims.n_agents)
-    return grads, {"loss_actor": loss_pi, "loss_q": loss_q, "y": y, "q_actor": q_actor}
+    record = MADDPGRecord(a_next, q_next, y, q_buf, loss_q, act.pre, act.mu, act.q, loss_pi)
+    return grads, record
 
 
 # ---------------------------------------------------------------------- step
@@ -224,6 +235,16 @@ def polyak_targets(state: TrainState, cfg: MADDPGConfig) -> TrainState:
     """``mu' <- tau mu + (1 - tau) mu'``, ``Q' <- tau Q + (1 - tau) Q'`` in one op; a new state."""
     source = np.concatenate([state.params["actor"].flat, state.params["critic"].flat])  # (P,)
     return polyak_into_target(state, source, cfg.tau)
+
+
+def apply_gradients(
+    state: TrainState, grads: Mapping[str, FlatParams], cfg: MADDPGConfig
+) -> TrainState:
+    """Adam on each buffer (D-04), then Polyak of both targets iff ``per_step``."""
+    new = adam_steps(state, grads, OPTIMIZERS, cfg.lr)
+    if cfg.target_update == "per_step":
+        new = polyak_targets(new, cfg)
+    return new
 
 
 def update_step(
@@ -240,12 +261,10 @@ def update_step(
     """
     B = check_batch(batch, dims, cfg.dtype)
     _check_empty_noise(noise, B, dims, cfg)
-    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
-    new = adam_steps(state, grads, OPTIMIZERS, cfg.lr)
-    if cfg.target_update == "per_step":
-        new = polyak_targets(new, cfg)
-    info = {k: float(np.mean(losses[k])) for k in ("loss_q", "loss_actor")}
-    info.update(q_mean=float(np.mean(losses["q_actor"])), y_mean=float(np.mean(losses["y"])))
+    grads, record = compute_gradients(state, batch, noise, cfg, dims)
+    new = apply_gradients(state, grads, cfg)
+    info = {k: float(np.mean(record[k])) for k in ("loss_q", "loss_actor")}
+    info.update(q_mean=float(np.mean(record.q_actor)), y_mean=float(np.mean(record.y)))
     info.update(loss_v=0.0, entropy=0.0, log_q=0.0)
     return new, info
 

@@ -48,6 +48,7 @@ from vm3ac_ref._state import (
     state_from_layouts,
     state_to_arrays,
 )
+from vm3ac_ref.batch import Batch, Dims, Noise, check_act_inputs, check_batch
 from vm3ac_ref.config import MAVENConfig
 from vm3ac_ref.distributions import (
     squashed_gaussian_backward,
@@ -57,17 +58,10 @@ from vm3ac_ref.distributions import (
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import critic_loss, critic_target, value_loss, value_target
 from vm3ac_ref.networks import (
-    Batch,
-    Dims,
-    Noise,
     action_columns,
     actor_q_input,
     agent_slice,
-    check_act_inputs,
-    check_batch,
     init_buffers,
-    mlp_apply,
-    mlp_backward_partial,
     policy_backward,
     policy_forward,
     policy_input,
@@ -76,7 +70,8 @@ from vm3ac_ref.networks import (
     stack_input,
     stack_layouts,
 )
-from vm3ac_ref.nn import MLPSpec
+from vm3ac_ref.nn import MLPSpec, mlp_apply, mlp_backward_partial
+from vm3ac_ref.records import CriticRecord, DiscRecord, MAVENActorRecord, MAVENRecord
 
 __all__ = [
     "LATENT_PER_EPISODE",
@@ -195,17 +190,18 @@ def sample_actions(policy: Mapping[str, np.ndarray], obs, z_in, eps, cfg: MAVENC
 
     The policy of D-118 (notes 1.4 item 2 with the categorical z).  Shapes:
     ``obs (N, B, O)``, ``z_in (B, K)``, ``eps (N, B, A)`` -> ``a (N, B, A)``,
-    ``log_pi (N, B)``; returns ``(a, log_pi, cache)``.
+    ``log_pi (N, B)``; returns ``(a, log_pi, cache)``, the cache
+    ``(mu, log_std, eps, mlp cache, u)``.
     """
     mu, log_std, p_cache = policy_forward(policy, policy_input(obs, z_in), cfg)  # (N, B, A)
-    a, _ = squashed_gaussian_sample(mu, log_std, eps)  # (N, B, A)
+    a, u = squashed_gaussian_sample(mu, log_std, eps)  # (N, B, A)
     log_pi = squashed_gaussian_log_prob(mu, log_std, eps)  # (N, B)
-    return a, log_pi, (mu, log_std, eps, p_cache)
+    return a, log_pi, (mu, log_std, eps, p_cache, u)
 
 
 def sample_actions_backward(d_a, d_logp, cache) -> dict[str, np.ndarray]:
     """Policy gradients of :func:`sample_actions` given ``d_a (N, B, A)``, ``d_logp (N, B)``."""
-    mu, log_std, eps, p_cache = cache
+    mu, log_std, eps, p_cache, _ = cache
     d_mu, d_log_std = squashed_gaussian_backward(d_a, d_logp, mu, log_std, eps)  # (N, B, A)
     return policy_backward(d_mu, d_log_std, p_cache)
 
@@ -222,7 +218,7 @@ def discriminator_loss(
     the discriminator tightens it and over the actors raises it.  Gradients
     are those of ``weight * L_MI`` w.r.t. the discriminator and the actions.
     Shapes: ``x (B, X)``, ``a (N, B, A)``, ``latent (B,)`` ints ->
-    ``(L_MI, grads of disc, d_a (N, B, A), log_q (B,))``.
+    ``(L_MI, grads of disc, d_a (N, B, A), DiscRecord)``.
     """
     n, b, a_dim = a.shape
     inp = q_input(x, None, a, True)[None]  # (1, B, X + N A)
@@ -234,7 +230,7 @@ def discriminator_loss(
     rows = (x.shape[-1] + np.arange(n * a_dim))[None]  # (1, N A) action columns
     d_in, grads = mlp_backward_partial(d_logits[None], cache, rows, True)  # (1, B, N A)
     d_a = d_in[0].reshape(b, n, a_dim).transpose(1, 0, 2)  # (N, B, A)
-    return -float(np.mean(log_q)), grads, d_a, log_q
+    return -float(np.mean(log_q)), grads, d_a, DiscRecord(logp, log_q)
 
 
 def actor_critic_terms(q_all: Mapping[str, np.ndarray], x, obs, a, z_in, dims: Dims):
@@ -255,20 +251,19 @@ def actor_critic_terms(q_all: Mapping[str, np.ndarray], x, obs, a, z_in, dims: D
     return q1, q2, d_a
 
 
-def actor_loss(actor: FlatParams, critic: FlatParams, batch: MAVENBatch, eps, cfg, dims: Dims):
+def actor_pass(actor: FlatParams, critic: FlatParams, batch: MAVENBatch, eps, cfg, dims: Dims):
     """eq:loss_actor_va (Sec. 4.1) of MA-SAC with z, plus MAVEN's MI term (D-121, D-123).
 
     ``L^i = (1/B) sum_b [ -Q^{i,1}(x_b, a~_b, z_b) + beta log pi^i(a~^i_b | o^i_b, z_b) ]``
     per agent, and the joint objective ``sum_i L^i + lambda_MI L_MI`` minimised
     over the policies and the discriminator (critics frozen).  Returns
-    ``(loss_pi (N,), L_MI, grads of policy/* and disc/*, aux)`` with ``aux``
-    = ``(a, log_pi, q1, q2, log_q)`` reused by the V target.
+    ``(MAVENActorRecord, grads of policy/* and disc/*)``.
     """
     z_in = latent_input(batch.latent, cfg)  # (B, K)
     n, b = batch.rewards.shape
     a, log_pi, s_cache = sample_actions(actor.group("policy"), batch.obs, z_in, eps, cfg)
     q1, q2, d_a_q = actor_critic_terms(critic.group("q"), batch.x, batch.obs, a, z_in, dims)
-    ce, g_disc, d_a_mi, log_q = discriminator_loss(
+    ce, g_disc, d_a_mi, disc = discriminator_loss(
         actor.group("disc"), batch.x, a, batch.latent, cfg.mi_weight
     )
     loss_pi = (-q1 + cfg.beta * log_pi).mean(axis=1)  # (N,)
@@ -277,30 +272,45 @@ def actor_loss(actor: FlatParams, critic: FlatParams, batch: MAVENBatch, eps, cf
     grads = {f"policy/{k}": v for k, v in g_pol.items()} | {
         f"disc/{k}": v for k, v in g_disc.items()
     }
-    return loss_pi, ce, grads, (a, log_pi, q1, q2, log_q)
+    mu, log_std, u = s_cache[0], s_cache[1], s_cache[4]
+    record = MAVENActorRecord(z_in, mu, log_std, u, a, log_pi, q1, q2, disc, loss_pi, ce)
+    return record, grads
 
 
-def critic_losses(critic: FlatParams, target: FlatParams, batch: MAVENBatch, aux, cfg, dims):
+def actor_loss(actor: FlatParams, critic: FlatParams, batch: MAVENBatch, eps, cfg, dims: Dims):
+    """:func:`actor_pass` as ``(loss_pi (N,), L_MI, grads, aux)``, ``aux`` = ``(a, log_pi, q1,
+    q2, log_q)`` reused by the V target."""
+    rec, grads = actor_pass(actor, critic, batch, eps, cfg, dims)
+    return rec.loss_actor, rec.loss_mi, grads, rec.aux
+
+
+def critic_pass(critic: FlatParams, target: FlatParams, batch: MAVENBatch, aux, cfg, dims):
     """eq:practical_value and eq:loss_critic1/2 (Sec. 4.1) with z in every input (D-120, D-122).
 
     ``V_hat^i = min_k Q^{i,k}(x, a~, z) - beta log pi^i(a~^i | o^i, z)`` (fresh
     same-z actions, no MI bonus); ``Q_hat^i = r^i + gamma (1 - d) V_bar^i(x', z)``
-    (the target value net only, the episode's z).  Returns
-    ``(loss_v (N,), loss_q (2, N), grads of q/* and v/*, v_hat, q_hat)``.
+    (the target value net only, the episode's z).  ``aux`` is
+    :attr:`MAVENActorRecord.aux`.  Returns ``(CriticRecord, grads of q/* and v/*)``.
     """
     _, log_pi, q1, q2, _ = aux
     n = dims.n_agents
     z_in = latent_input(batch.latent, cfg)  # (B, K)
     v_hat = value_target(q1, q2, log_pi, np.zeros_like(log_pi), cfg.beta, 0.0)  # (N, B)
     v_in = np.concatenate([batch.x, z_in], axis=-1)  # (B, X + K)
-    loss_v, g_v = value_loss(critic.group("v"), v_in, v_hat)
+    loss_v, g_v, v = value_loss(critic.group("v"), v_in, v_hat)
     v_next_in = np.concatenate([batch.x_next, z_in], axis=-1)  # (B, X + K), same z: D-128
     v_next, _ = scalar_forward(target.group("v"), stack_input(v_next_in, n))  # (N, B)
     q_hat = critic_target(batch.rewards, batch.terminated, v_next, cfg.gamma)  # (N, B)
     q_in = np.concatenate([q_input(batch.x, None, batch.actions, True), z_in], axis=-1)
-    loss_q, g_q = critic_loss(critic.group("q"), q_in, q_hat)
+    loss_q, g_q, q = critic_loss(critic.group("q"), q_in, q_hat)
     grads = {f"q/{k}": v for k, v in g_q.items()} | {f"v/{k}": v for k, v in g_v.items()}
-    return loss_v, loss_q, grads, v_hat, q_hat
+    return CriticRecord(v_hat, v, loss_v, v_next, q_hat, q, loss_q), grads
+
+
+def critic_losses(critic: FlatParams, target: FlatParams, batch: MAVENBatch, aux, cfg, dims):
+    """:func:`critic_pass` as ``(loss_v (N,), loss_q (2, N), grads, v_hat, q_hat)``."""
+    rec, grads = critic_pass(critic, target, batch, aux, cfg, dims)
+    return rec.loss_v, rec.loss_q, grads, rec.v_hat, rec.q_hat
 
 
 # ----------------------------------------------------------------- gradients
@@ -320,25 +330,26 @@ def check_maven_batch(batch: MAVENBatch, dims: Dims, cfg: MAVENConfig) -> int:
 def compute_gradients(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, dims: Dims):
     """All losses and gradients of one step from one parameter snapshot (notes 1.4 item 9).
 
-    Returns ``(grads, losses)``: ``grads["actor"]`` (policy/*, disc/*) and
-    ``grads["critic"]`` (q/*, v/*) flat like ``state.params``; ``losses``:
-    ``loss_actor (N,)``, ``loss_mi ()``, ``loss_v (N,)``, ``loss_q (2, N)``,
-    ``log_pi (N, B)``, ``log_q (B,)``, ``v_hat``, ``q_hat (N, B)``.
+    Returns ``(grads, record)``: ``grads["actor"]`` (policy/*, disc/*) and
+    ``grads["critic"]`` (q/*, v/*) flat like ``state.params``; ``record`` the
+    :class:`MAVENRecord` of the step (``record["loss_mi"]`` etc. by name).
     """
     actor, critic = state.params["actor"], state.params["critic"]
     with np.errstate(all="ignore"):  # overflow is reported below, by name
-        loss_pi, ce, g_actor, aux = actor_loss(actor, critic, batch, noise.eps, cfg, dims)
-        loss_v, loss_q, g_critic, v_hat, q_hat = critic_losses(
-            critic, state.target, batch, aux, cfg, dims
-        )
-    losses = {"loss_actor": loss_pi, "loss_mi": np.array(ce), "loss_v": loss_v, "loss_q": loss_q}
-    for name, value in losses.items():
+        act, g_actor = actor_pass(actor, critic, batch, noise.eps, cfg, dims)
+        crit, g_critic = critic_pass(critic, state.target, batch, act.aux, cfg, dims)
+    loss_mi = np.array(act.loss_mi)
+    losses = {"loss_actor": act.loss_actor, "loss_mi": loss_mi, "loss_v": crit.loss_v}
+    for name, value in (losses | {"loss_q": crit.loss_q}).items():
         raise_if_nonfinite(name, value)  # agent last (loss_q is (2, N))
     grads = {"actor": flatten_grads(actor, g_actor), "critic": flatten_grads(critic, g_critic)}
     for buf, g in grads.items():
         check_gradients(buf, g, dims.n_agents)
-    losses.update(log_pi=aux[1], log_q=aux[4], v_hat=v_hat, q_hat=q_hat)
-    return grads, losses
+    record = MAVENRecord(
+        act, act.loss_actor, loss_mi, crit.v_hat, crit.v, crit.loss_v, crit.v_bar_next,
+        crit.q_hat, crit.q, crit.loss_q,
+    )  # fmt: skip
+    return grads, record
 
 
 def polyak_targets(state: TrainState, cfg: MAVENConfig) -> TrainState:
@@ -359,14 +370,19 @@ def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENCo
     B = check_maven_batch(batch, dims, cfg)
     check_float_array(noise.eps, "noise.eps", dtype=cfg.dtype)
     check_shape(noise.eps, "noise.eps", (dims.n_agents, B, dims.act_dim), "NBA")
-    grads, losses = compute_gradients(state, batch, noise, cfg, dims)
+    grads, rec = compute_gradients(state, batch, noise, cfg, dims)
+    info = {k: float(np.mean(rec[k])) for k in ("loss_v", "loss_q", "loss_actor", "loss_mi")}
+    info.update(entropy=-float(np.mean(rec.log_pi)), log_q=float(np.mean(rec.log_q)))
+    info.update(v_hat=float(np.mean(rec.v_hat)), q_hat=float(np.mean(rec.q_hat)))
+    return apply_gradients(state, grads, cfg), info
+
+
+def apply_gradients(state: TrainState, grads, cfg: MAVENConfig) -> TrainState:
+    """Adam on ``actor`` and ``critic`` (D-04), then Polyak of ``V_bar`` iff ``per_step`` (D-63)."""
     new = adam_steps(state, grads, STEP_OPTIMIZERS, cfg.lr)
     if cfg.target_update == "per_step":
         new = polyak_targets(new, cfg)
-    info = {k: float(np.mean(losses[k])) for k in ("loss_v", "loss_q", "loss_actor", "loss_mi")}
-    info.update(entropy=-float(np.mean(losses["log_pi"])), log_q=float(np.mean(losses["log_q"])))
-    info.update(v_hat=float(np.mean(losses["v_hat"])), q_hat=float(np.mean(losses["q_hat"])))
-    return new, info
+    return new
 
 
 # ------------------------------------------------------ the episode latent

@@ -21,146 +21,14 @@ its forward returned.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numpy as np
 
-from vm3ac_ref._checks import check_float_array, check_shape
-from vm3ac_ref._state import pack_buffers
+from vm3ac_ref.batch import Dims, Noise
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import clamp_log_std, clamp_log_std_backward
-from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.nn import MLPSpec, mlp_init, mlp_n_layers, tanh_backward
-
-
-# ------------------------------------------------------------------ data types
-@dataclass(frozen=True)
-class Dims:
-    """Sizes of a homogeneous N-agent environment.
-
-    Attributes
-    ----------
-    n_agents, obs_dim, act_dim, x_dim : int
-        N agents, O = dim(o^i), A = dim(a^i), X = dim(x) (the critics' input,
-        the state or all observations, Sec. 4).
-    """
-
-    n_agents: int
-    obs_dim: int
-    act_dim: int
-    x_dim: int
-
-    def __post_init__(self) -> None:
-        for name in ("n_agents", "obs_dim", "act_dim", "x_dim"):
-            v = getattr(self, name)
-            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"Dims.{name}: expected a positive int, got {v!r}")
-
-
-@dataclass(frozen=True)
-class Batch:
-    """A minibatch of transitions from the replay buffer D (Algorithm 1).
-
-    Attributes
-    ----------
-    x : (B, X)           critic input x_t
-    obs : (N, B, O)      observations o^i_t
-    actions : (N, B, A)  buffer actions a^i_t
-    rewards : (N, B)     r^i_t (a shared reward is broadcast, notes 1.5 item 9)
-    x_next : (B, X)      x_{t+1}
-    obs_next : (N, B, O) o^i_{t+1}
-    terminated : (B,)    1.0 for a real end, 0.0 otherwise (a truncation bootstraps)
-    """
-
-    x: np.ndarray
-    obs: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    x_next: np.ndarray
-    obs_next: np.ndarray
-    terminated: np.ndarray
-
-
-@dataclass(frozen=True)
-class Noise:
-    """Every random number of one update step (notes 1.4 item 1, D-73).
-
-    Attributes
-    ----------
-    z : (B, Z)             the shared latent z_b ~ N(0, I), one per transition (Z may be 0)
-    eps : (N, B, A)        the policies' reparameterisation noise eps^k_b
-    z_extra : (L-1, B, Z)  the extra latents z^2..z^L of the ``nce`` estimator (D-62)
-    """
-
-    z: np.ndarray
-    eps: np.ndarray
-    z_extra: np.ndarray
-
-
-def check_batch(batch: Batch, dims: Dims, dtype) -> int:
-    """Validate shapes, dtypes and values of ``batch``; return the batch size B."""
-    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
-    check_float_array(batch.x, "batch.x", ndim=2, dtype=dtype)
-    B = batch.x.shape[0]
-    expected = {
-        "x": ((B, X), "BX"),
-        "obs": ((N, B, O), "NBO"),
-        "actions": ((N, B, A), "NBA"),
-        "rewards": ((N, B), "NB"),
-        "x_next": ((B, X), "BX"),
-        "obs_next": ((N, B, O), "NBO"),
-        "terminated": ((B,), "B"),
-    }
-    check_fields(batch, "batch", expected, dtype)
-    if not np.all((batch.terminated == 0.0) | (batch.terminated == 1.0)):
-        raise ValueError("batch.terminated: expected values 0.0 or 1.0 (D-76)")
-    if np.any(np.abs(batch.actions) > 1.0):
-        raise ValueError("batch.actions: expected actions in [-1, 1] (notes 1.4 item 2)")
-    return B
-
-
-def check_noise(noise: Noise, dims: Dims, cfg: VM3ACConfig, batch_size: int) -> None:
-    """Validate the shapes and dtypes of ``noise`` for a batch of ``batch_size``."""
-    B, Z, L = batch_size, cfg.latent_dim, n_latents(cfg)
-    expected = {
-        "z": ((B, Z), "BZ"),
-        "eps": ((dims.n_agents, B, dims.act_dim), "NBA"),
-        "z_extra": ((L - 1, B, Z), "LBZ"),
-    }
-    check_fields(noise, "noise", expected, cfg.dtype)
-
-
-def check_fields(obj, owner: str, expected: Mapping[str, tuple], dtype) -> None:
-    """ValueError unless each field ``name`` of ``obj`` is a ``dtype`` array of ``expected[name]``.
-
-    ``expected`` maps a field to ``(shape, letters)`` as for :func:`check_shape`;
-    messages name the field as ``owner.name``.
-    """
-    for name, (shape, letters) in expected.items():
-        arr = getattr(obj, name)
-        check_float_array(arr, f"{owner}.{name}", dtype=dtype)
-        check_shape(arr, f"{owner}.{name}", shape, letters)
-
-
-def check_act_inputs(obs, z, eps, dims: Dims, z_dim: int, dtype) -> int:
-    """``policy_act``'s checks: ``obs (N, B, O)``, ``z (B, Z)`` or ``(N, B, Z)``, ``eps (N, B, A)``.
-
-    Every array of ``dtype``; ``z_dim`` is Z.  Returns B.
-    """
-    N, O, A, Z = dims.n_agents, dims.obs_dim, dims.act_dim, z_dim
-    check_float_array(obs, "obs", ndim=3, dtype=dtype)
-    check_shape(obs, "obs", (N, None, O), "NBO")
-    B = obs.shape[1]
-    check_float_array(z, "z", dtype=dtype)
-    check_shape(z, "z", (B, Z) if z.ndim == 2 else (N, B, Z), "BZ" if z.ndim == 2 else "NBZ")
-    check_float_array(eps, "eps", dtype=dtype)
-    check_shape(eps, "eps", (N, B, A), "NBA")
-    return B
-
-
-def n_latents(cfg: VM3ACConfig) -> int:
-    """L, the number of latents per transition: 1, or ``n_latent_samples`` for ``nce``."""
-    return cfg.n_latent_samples if cfg.entropy_estimator == "nce" else 1
+from vm3ac_ref.flat import FlatParams, pack_buffers
+from vm3ac_ref.nn import MLPSpec, mlp_apply, mlp_backward_partial, mlp_init
 
 
 # --------------------------------------------------------- specs and parameters
@@ -249,67 +117,6 @@ def init_networks(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> dic
 def agent_slice(params: Mapping[str, np.ndarray], sl: slice) -> dict[str, np.ndarray]:
     """The parameters of the stacked networks ``sl`` (views), e.g. critic 1 = ``slice(0, N)``."""
     return {k: v[sl] for k, v in params.items()}
-
-
-# ------------------------------------------------------------ forward/backward
-def mlp_apply(
-    params: Mapping[str, np.ndarray], x: np.ndarray, out_act: str = "none"
-) -> tuple[np.ndarray, tuple]:
-    """:func:`vm3ac_ref.nn.mlp_forward` for the losses' inner loop (same maths, D-78).
-
-    ``x -> [Linear, ReLU]* -> Linear -> out_act`` with the bias and the
-    activations applied in place and no per-call validation (the public entry
-    points validate their inputs once).  ``x (n, M, I)`` may be a broadcast
-    view.  Returns ``y (n, M, O)`` and the cache ``(layer inputs and weights,
-    output, out_act)`` read by :func:`mlp_backward_partial`.
-    """
-    n_layers = mlp_n_layers(params)
-    layers = []
-    h = x
-    for k in range(n_layers):
-        W = params[f"W{k}"]
-        y = np.matmul(h, W)  # (n, M, H_k)
-        y += params[f"b{k}"]
-        if k < n_layers - 1:
-            np.maximum(y, 0.0, out=y)  # ReLU
-        elif out_act == "tanh":
-            np.tanh(y, out=y)
-        layers.append((h, W))
-        h = y
-    return h, (layers, h, out_act)
-
-
-def mlp_backward_partial(
-    dy: np.ndarray, cache: tuple, input_rows: np.ndarray | None = None, param_grads: bool = True
-) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
-    """Backward of :func:`mlp_apply` computing only what a loss needs (notes G1-G3).
-
-    ``input_rows (n, R)`` selects the input features whose gradient is
-    returned as ``dx (n, M, R)`` (e.g. agent i's own action columns of its
-    critic input); ``None`` skips the input gradient.  ``param_grads=False``
-    skips ``dW, db`` (the actor's pass through the frozen critics).  ``dy``
-    is never modified.  ReLU's subgradient at 0 is 0.
-    """
-    layers, y_out, out_act = cache
-    grads: dict[str, np.ndarray] = {}
-    d = tanh_backward(dy, y_out) if out_act == "tanh" else dy  # (n, M, O)
-    dx = None
-    for k in range(len(layers) - 1, -1, -1):
-        x, W = layers[k]
-        if param_grads:
-            grads[f"W{k}"] = np.matmul(x.transpose(0, 2, 1), d)  # (n, I_k, O_k)
-            ones = np.ones((1, 1, d.shape[1]), dtype=d.dtype)  # (1, 1, M)
-            grads[f"b{k}"] = np.matmul(ones, d)  # (n, 1, O_k): sum over M
-        if k > 0:
-            if d.shape[-1] == 1:  # a scalar head: an outer product, far faster than matmul
-                d = d * W.transpose(0, 2, 1)  # (n, M, I_k)
-            else:
-                d = np.matmul(d, W.transpose(0, 2, 1))  # (n, M, I_k)
-            np.multiply(d, x > 0, out=d)  # ReLU of layer k-1 (x is its output)
-        elif input_rows is not None:
-            rows_w = W[np.arange(W.shape[0])[:, None], input_rows]  # (n, R, O_0)
-            dx = np.matmul(d, rows_w.transpose(0, 2, 1))  # (n, M, R)
-    return dx, grads
 
 
 # --------------------------------------------------------------------- policy

@@ -1,11 +1,16 @@
-"""Linear layers and MLPs with parameters stacked over agents, hand-written backprop.
+"""The MLP engine: stacked over agents, hand-written backprop (derivations G1-G3).
 
 Every network kind exists once for all N agents: a weight is ``W: (N, in, out)``
 and a bias ``b: (N, 1, out)``, activations are ``(N, B, features)``, and one
-``np.matmul`` serves every agent.  Each ``*_forward`` returns its output and an
-explicit cache; each ``*_backward`` takes the upstream gradient and that cache
-and returns the input gradient (and the parameter gradients).  No hidden
-state, no autograd engine.
+``np.matmul`` serves every agent.  :func:`mlp_apply` is the forward pass
+``x -> [Linear, ReLU]* -> Linear -> out_act`` and returns an explicit cache;
+:func:`mlp_backward_partial` takes the upstream gradient and that cache and
+returns what a loss needs (parameter gradients, the gradient w.r.t. chosen
+input columns, or both).  This is the code every loss runs.  It does not
+validate its inputs (the public entry points validate once at the boundary);
+``tests/mlp_oracle.py`` holds the plain, validated layer-by-layer version it
+is tested against, together with finite differences.  No hidden state, no
+autograd engine.
 
 Initialisation (decision D-03): every weight and bias is drawn from
 ``uniform(-1/sqrt(fan_in), 1/sqrt(fan_in))``, layer by layer in the order
@@ -22,61 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vm3ac_ref._checks import check_float_array, check_shape
-
 OUT_ACTIVATIONS = ("none", "tanh")
-
-
-# ----------------------------------------------------------------------------- linear
-def linear_forward(
-    x: np.ndarray, W: np.ndarray, b: np.ndarray
-) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
-    """Affine map ``y = x @ W + b`` for every agent at once.
-
-    Shapes: ``x (N, B, I)``, ``W (N, I, O)``, ``b (N, 1, O)`` -> ``y (N, B, O)``.
-    The cache is ``(x, W)``.  Shapes and dtypes are checked (cheaply, no
-    finiteness scan): a 1-agent ``W`` would otherwise broadcast silently.
-    """
-    check_float_array(x, "x", ndim=3, finite=False)
-    check_float_array(W, "W", ndim=3, dtype=x.dtype, finite=False)
-    check_float_array(b, "b", ndim=3, dtype=x.dtype, finite=False)
-    check_shape(W, "W", (x.shape[0], x.shape[2], None), "NIO")
-    check_shape(b, "b", (x.shape[0], 1, W.shape[2]), "N1O")
-    y = np.matmul(x, W) + b  # (N, B, O)
-    return y, (x, W)
-
-
-def linear_backward(
-    dy: np.ndarray, cache: tuple[np.ndarray, np.ndarray]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gradients of ``y = x @ W + b`` given ``dy = dL/dy (N, B, O)``.
-
-    ``dx = dy @ W^T (N, B, I)``, ``dW = x^T @ dy (N, I, O)``,
-    ``db = sum_B dy (N, 1, O)``.
-    """
-    x, W = cache
-    dx = np.matmul(dy, W.transpose(0, 2, 1))  # (N, B, I)
-    dW = np.matmul(x.transpose(0, 2, 1), dy)  # (N, I, O)
-    db = dy.sum(axis=1, keepdims=True)  # (N, 1, O)
-    return dx, dW, db
-
-
-# ------------------------------------------------------------------------ activations
-def relu_forward(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``y = max(x, 0)``; the cache is the mask ``x > 0``."""
-    mask = x > 0
-    return x * mask, mask
-
-
-def relu_backward(dy: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """``dx = dy * 1[x > 0]`` (the subgradient 0 is taken at the kink)."""
-    return dy * mask
-
-
-def tanh_forward(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``y = tanh(x)``; the cache is ``y``."""
-    y = np.tanh(x)
-    return y, y
 
 
 def tanh_backward(dy: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -156,19 +107,6 @@ def mlp_init(
     return params
 
 
-def _check_mlp_inputs(params: Mapping[str, np.ndarray], x: np.ndarray, n_layers: int) -> None:
-    check_float_array(x, "x", ndim=3)
-    n_agents = params["W0"].shape[0]
-    for k in range(n_layers):
-        W, b = params[f"W{k}"], params[f"b{k}"]
-        check_float_array(W, f"W{k}", ndim=3, dtype=x.dtype)
-        check_float_array(b, f"b{k}", ndim=3, dtype=x.dtype)
-        check_shape(b, f"b{k}", (n_agents, 1, W.shape[2]), "N1O")
-        in_width = params[f"W{k - 1}"].shape[2] if k else None  # previous layer's output
-        check_shape(W, f"W{k}", (n_agents, in_width, None), "NIO")
-    check_shape(x, "x", (n_agents, None, params["W0"].shape[1]), "NBI")
-
-
 def mlp_n_layers(params: Mapping[str, np.ndarray]) -> int:
     """Number of linear layers in a parameter mapping ``{"W0", "b0", ...}``."""
     n = 0
@@ -179,47 +117,63 @@ def mlp_n_layers(params: Mapping[str, np.ndarray]) -> int:
     return n
 
 
-def mlp_forward(
+# ------------------------------------------------------------ forward/backward
+def mlp_apply(
     params: Mapping[str, np.ndarray], x: np.ndarray, out_act: str = "none"
-) -> tuple[np.ndarray, list]:
-    """Forward pass ``x -> [Linear, ReLU]* -> Linear -> out_act`` for all agents.
+) -> tuple[np.ndarray, tuple]:
+    """Forward pass ``x -> [Linear, ReLU]* -> Linear -> out_act`` of a stacked MLP (D-78).
 
-    Shapes: ``x (N, B, I)`` -> ``y (N, B, O)``.  The cache lists, per layer,
-    the linear cache and the activation cache (ReLU mask, tanh output or None).
+    Per layer ``h_{k+1} = relu(h_k W_k + b_k)``, the last layer linear or
+    tanh; the bias and the activations are applied in place and there is no
+    per-call validation (the public entry points validate their inputs
+    once).  ``x (n, M, I)`` may be a broadcast view.  Returns ``y (n, M, O)``
+    and the cache ``(layer inputs and weights, output, out_act)`` read by
+    :func:`mlp_backward_partial`.
     """
-    if out_act not in OUT_ACTIVATIONS:
-        raise ValueError(f"out_act: expected one of {OUT_ACTIVATIONS}, got {out_act!r}")
     n_layers = mlp_n_layers(params)
-    _check_mlp_inputs(params, x, n_layers)
-    cache = []
+    layers = []
     h = x
     for k in range(n_layers):
-        h, lin_cache = linear_forward(h, params[f"W{k}"], params[f"b{k}"])  # (N, B, H_k)
+        W = params[f"W{k}"]
+        y = np.matmul(h, W)  # (n, M, H_k)
+        y += params[f"b{k}"]
         if k < n_layers - 1:
-            h, act_cache = relu_forward(h)
+            np.maximum(y, 0.0, out=y)  # ReLU
         elif out_act == "tanh":
-            h, act_cache = tanh_forward(h)
-        else:
-            act_cache = None
-        cache.append((lin_cache, act_cache))
-    return h, cache
+            np.tanh(y, out=y)
+        layers.append((h, W))
+        h = y
+    return h, (layers, h, out_act)
 
 
-def mlp_backward(dy: np.ndarray, cache: list) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Backward pass of :func:`mlp_forward` given ``dy = dL/dy (N, B, O)``.
+def mlp_backward_partial(
+    dy: np.ndarray, cache: tuple, input_rows: np.ndarray | None = None, param_grads: bool = True
+) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
+    """Backward of :func:`mlp_apply` computing only what a loss needs (notes G1-G3).
 
-    Returns ``dx (N, B, I)`` and ``{"W0": dW0, "b0": db0, ...}`` with the
-    parameters' shapes.  The output activation is read from the cache (tanh if
-    the last activation cache is an array, linear if it is None).
+    ``input_rows (n, R)`` selects the input features whose gradient is
+    returned as ``dx (n, M, R)`` (e.g. agent i's own action columns of its
+    critic input); ``None`` skips the input gradient.  ``param_grads=False``
+    skips ``dW, db`` (the actor's pass through the frozen critics).  ``dy``
+    is never modified.  ReLU's subgradient at 0 is 0.
     """
+    layers, y_out, out_act = cache
     grads: dict[str, np.ndarray] = {}
-    n_layers = len(cache)
-    d = dy
-    for k in range(n_layers - 1, -1, -1):
-        lin_cache, act_cache = cache[k]
-        if k < n_layers - 1:
-            d = relu_backward(d, act_cache)
-        elif act_cache is not None:
-            d = tanh_backward(d, act_cache)
-        d, grads[f"W{k}"], grads[f"b{k}"] = linear_backward(d, lin_cache)
-    return d, grads
+    d = tanh_backward(dy, y_out) if out_act == "tanh" else dy  # (n, M, O)
+    dx = None
+    for k in range(len(layers) - 1, -1, -1):
+        x, W = layers[k]
+        if param_grads:
+            grads[f"W{k}"] = np.matmul(x.transpose(0, 2, 1), d)  # (n, I_k, O_k)
+            ones = np.ones((1, 1, d.shape[1]), dtype=d.dtype)  # (1, 1, M)
+            grads[f"b{k}"] = np.matmul(ones, d)  # (n, 1, O_k): sum over M
+        if k > 0:
+            if d.shape[-1] == 1:  # a scalar head: an outer product, far faster than matmul
+                d = d * W.transpose(0, 2, 1)  # (n, M, I_k)
+            else:
+                d = np.matmul(d, W.transpose(0, 2, 1))  # (n, M, I_k)
+            np.multiply(d, x > 0, out=d)  # ReLU of layer k-1 (x is its output)
+        elif input_rows is not None:
+            rows_w = W[np.arange(W.shape[0])[:, None], input_rows]  # (n, R, O_0)
+            dx = np.matmul(d, rows_w.transpose(0, 2, 1))  # (n, M, R)
+    return dx, grads

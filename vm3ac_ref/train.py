@@ -58,6 +58,7 @@ from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
 from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for
+from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import ReplayBuffer
 from vm3ac_ref.envs.registry import env_names, make_array_env
 from vm3ac_ref.evaluate import (
@@ -77,7 +78,6 @@ from vm3ac_ref.io import (
     write_json,
     write_npz,
 )
-from vm3ac_ref.networks import Dims
 from vm3ac_ref.update import TrainState
 
 # D-94: the root seed's SeedSequence children, by index.  New consumers are

@@ -32,19 +32,21 @@ from vm3ac_ref._state import (
     state_from_layouts,
     state_to_arrays,
 )
+from vm3ac_ref.batch import (
+    Batch,
+    Dims,
+    Noise,
+    check_act_inputs,
+    check_batch,
+    check_noise,
+    n_latents,
+)
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.losses import actor_loss, critic_loss, critic_target, value_loss, value_target
 from vm3ac_ref.networks import (
-    Batch,
-    Dims,
-    Noise,
     buffer_layouts,
-    check_act_inputs,
-    check_batch,
-    check_noise,
     init_networks,
-    n_latents,
     policy_forward,
     policy_input,
     q_input,
@@ -52,12 +54,15 @@ from vm3ac_ref.networks import (
     stack_input,
     v_input,
 )
+from vm3ac_ref.records import StepRecord
 
 __all__ = [
     "Batch",
     "Dims",
     "Noise",
+    "StepRecord",
     "TrainState",
+    "apply_gradients",
     "check_state",
     "compute_gradients",
     "init_state",
@@ -107,12 +112,12 @@ def check_state(state: TrainState, dims: Dims, cfg: VM3ACConfig) -> None:
 
 def compute_gradients(
     state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
-) -> tuple[dict[str, FlatParams], dict[str, np.ndarray]]:
+) -> tuple[dict[str, FlatParams], StepRecord]:
     """All losses and gradients of one step from one parameter snapshot (notes 1.4 item 9).
 
-    Returns ``(grads, losses)``: ``grads["actor"], grads["critic"]`` flat like
-    ``state.params``; ``losses`` holds ``loss_actor (N,)``, ``loss_v (N,)``,
-    ``loss_q (2, N)``, ``log_pi (N, B)``, ``mi (N, B)``, ``v_hat (N, B)``, ``q_hat (N, B)``.
+    Returns ``(grads, record)``: ``grads["actor"], grads["critic"]`` flat like
+    ``state.params``; ``record`` is the :class:`StepRecord` of the step
+    (``record["loss_actor"]`` etc. read its fields by name).
     Raises ValueError on a malformed state, batch or noise (D-76) and
     FloatingPointError naming the quantity and agent of a non-finite loss (D-74).
     """
@@ -124,12 +129,13 @@ def compute_gradients(
     with np.errstate(all="ignore"):  # overflow is reported below, by name (D-74)
         loss_pi, g_actor, aux = actor_loss(actor, critic, batch.obs, batch.x, noise, cfg, dims)
         v_hat = value_target(aux.q1, aux.q2, aux.log_pi, aux.mi, cfg.temperature, c)  # (N, B)
-        loss_v, g_v = value_loss(critic.group("v"), v_input(batch.x, batch.obs, cen), v_hat)
+        v_in = v_input(batch.x, batch.obs, cen)
+        loss_v, g_v, v = value_loss(critic.group("v"), v_in, v_hat)
         v_next_in = stack_input(v_input(batch.x_next, batch.obs_next, cen), N)  # (N, B, .)
         v_next, _ = scalar_forward(state.target.group("v"), v_next_in)  # (N, B)
         q_hat = critic_target(batch.rewards, batch.terminated, v_next, cfg.gamma)  # (N, B)
         q_in = q_input(batch.x, batch.obs, batch.actions, cen)
-        loss_q, g_q = critic_loss(critic.group("q"), q_in, q_hat)
+        loss_q, g_q, q = critic_loss(critic.group("q"), q_in, q_hat)
     losses = {"loss_actor": loss_pi, "loss_v": loss_v, "loss_q": loss_q}
     for name, value in losses.items():
         raise_if_nonfinite(name, value)
@@ -137,8 +143,7 @@ def compute_gradients(
     grads = {"actor": flatten_grads(actor, g_actor), "critic": flatten_grads(critic, g_critic)}
     for buf, g in grads.items():
         check_gradients(buf, g, N)
-    losses.update(log_pi=aux.log_pi, mi=aux.mi, v_hat=v_hat, q_hat=q_hat)
-    return grads, losses
+    return grads, StepRecord(aux, loss_pi, v_hat, v, loss_v, v_next, q_hat, q, loss_q)
 
 
 # -------------------------------------------------------------------- step
@@ -147,6 +152,24 @@ def polyak_targets(state: TrainState, cfg: VM3ACConfig) -> TrainState:
     critic = state.params["critic"]
     v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, same layout as the target
     return polyak_into_target(state, v_now, cfg.tau)
+
+
+def apply_gradients(
+    state: TrainState, grads: Mapping[str, FlatParams], cfg: VM3ACConfig
+) -> TrainState:
+    """Adam on each flat buffer (D-04), then Polyak of ``V_bar`` iff ``per_step`` (D-63)."""
+    new = adam_steps(state, grads, OPTIMIZERS, cfg.lr)
+    if cfg.target_update == "per_step":
+        new = polyak_targets(new, cfg)
+    return new
+
+
+def step_info(record: StepRecord) -> dict[str, float]:
+    """``update_step``'s info: means over agents (and critics) of the step's quantities."""
+    info = {k: float(np.mean(record[k])) for k in ("loss_v", "loss_q", "loss_actor")}
+    info.update(entropy=-float(np.mean(record.log_pi)), log_q=float(np.mean(record.mi)))
+    info.update(v_hat=float(np.mean(record.v_hat)), q_hat=float(np.mean(record.q_hat)))
+    return info
 
 
 def update_step(
@@ -160,14 +183,8 @@ def update_step(
     ``loss_v``, ``loss_q``, ``loss_actor``, ``entropy`` (``-mean log pi``),
     ``log_q`` (``mean M^i``), ``v_hat``, ``q_hat``.
     """
-    grads, losses = compute_gradients(state, batch, noise, cfg, dims)  # validates the inputs
-    new = adam_steps(state, grads, OPTIMIZERS, cfg.lr)
-    if cfg.target_update == "per_step":
-        new = polyak_targets(new, cfg)
-    info = {k: float(np.mean(losses[k])) for k in ("loss_v", "loss_q", "loss_actor")}
-    info.update(entropy=-float(np.mean(losses["log_pi"])), log_q=float(np.mean(losses["mi"])))
-    info.update(v_hat=float(np.mean(losses["v_hat"])), q_hat=float(np.mean(losses["q_hat"])))
-    return new, info
+    grads, record = compute_gradients(state, batch, noise, cfg, dims)  # validates the inputs
+    return apply_gradients(state, grads, cfg), step_info(record)
 
 
 # --------------------------------------------------------------- execution
