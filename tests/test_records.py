@@ -142,3 +142,31 @@ def test_maven_record_holds_the_values_the_step_used():
     close(rec.q, scalars(critic.group("q"), q_in, 6).reshape(2, 3, -1))
     assert float(rec.loss_mi) == pytest.approx(-np.mean(act.disc.log_q), rel=1e-14)
     assert [f.name for f in dataclasses.fields(rec)][:3] == ["actor", "loss_actor", "loss_mi"]
+
+
+@pytest.mark.parametrize("algo", ["vm3ac", "maddpg", "maven"])
+def test_update_step_recorded_is_update_step_plus_its_record(algo):
+    """Same new state (bitwise) and info as update_step; the record is compute_gradients'."""
+    from vm3ac_ref import update
+
+    if algo == "vm3ac":
+        cfg = cfg_small()
+        dims, state, batch, noise = make_problem(cfg, 8)
+        mod = update
+    else:
+        _, _, batch, _ = make_problem(cfg_small(), 8, b=5)
+        dims = Dims(3, batch.obs.shape[2], batch.actions.shape[2], batch.x.shape[1])
+        mod = maddpg if algo == "maddpg" else maven
+        cfg = (MADDPGConfig if algo == "maddpg" else MAVENConfig)(hidden=(8, 8), batch_size=5)
+        if algo == "maven":
+            batch = maven.with_latent(batch, np.random.default_rng(0).integers(0, 2, 5))
+        state = mod.init_state(np.random.default_rng(1), dims, cfg)
+        noise = mod.sample_noise(np.random.default_rng(2), 5, dims, cfg)
+    new, info = mod.update_step(state, batch, noise, cfg, dims)
+    new_r, info_r, rec = mod.update_step_recorded(state, batch, noise, cfg, dims)
+    assert info_r == info
+    for k in new.params:
+        np.testing.assert_array_equal(new_r.params[k].flat, new.params[k].flat)
+    np.testing.assert_array_equal(new_r.target.flat, new.target.flat)
+    _, rec2 = mod.compute_gradients(state, batch, noise, cfg, dims)
+    np.testing.assert_array_equal(rec.loss_q, rec2.loss_q)

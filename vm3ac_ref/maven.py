@@ -87,6 +87,7 @@ __all__ = [
     "state_from_arrays",
     "state_to_arrays",
     "update_step",
+    "update_step_recorded",
     "with_latent",
 ]
 
@@ -367,6 +368,12 @@ def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENCo
     ``loss_mi``, ``v_hat``, ``q_hat``.  The ``latent`` buffer is not moved
     here (see :func:`on_episode_end`).
     """
+    new, info, _ = update_step_recorded(state, batch, noise, cfg, dims)
+    return new, info
+
+
+def update_step_recorded(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, dims: Dims):
+    """:func:`update_step` that also returns the step's :class:`MAVENRecord` (for observers)."""
     B = check_maven_batch(batch, dims, cfg)
     check_float_array(noise.eps, "noise.eps", dtype=cfg.dtype)
     check_shape(noise.eps, "noise.eps", (dims.n_agents, B, dims.act_dim), "NBA")
@@ -374,7 +381,7 @@ def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENCo
     info = {k: float(np.mean(rec[k])) for k in ("loss_v", "loss_q", "loss_actor", "loss_mi")}
     info.update(entropy=-float(np.mean(rec.log_pi)), log_q=float(np.mean(rec.log_q)))
     info.update(v_hat=float(np.mean(rec.v_hat)), q_hat=float(np.mean(rec.q_hat)))
-    return apply_gradients(state, grads, cfg), info
+    return apply_gradients(state, grads, cfg), info, rec
 
 
 def apply_gradients(state: TrainState, grads, cfg: MAVENConfig) -> TrainState:

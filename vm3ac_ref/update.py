@@ -72,6 +72,7 @@ __all__ = [
     "state_from_arrays",
     "state_to_arrays",
     "update_step",
+    "update_step_recorded",
 ]
 
 OPTIMIZERS = ("actor", "critic")
@@ -183,8 +184,16 @@ def update_step(
     ``loss_v``, ``loss_q``, ``loss_actor``, ``entropy`` (``-mean log pi``),
     ``log_q`` (``mean M^i``), ``v_hat``, ``q_hat``.
     """
+    new, info, _ = update_step_recorded(state, batch, noise, cfg, dims)
+    return new, info
+
+
+def update_step_recorded(
+    state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
+) -> tuple[TrainState, dict[str, float], StepRecord]:
+    """:func:`update_step` that also returns the step's :class:`StepRecord` (for observers)."""
     grads, record = compute_gradients(state, batch, noise, cfg, dims)  # validates the inputs
-    return apply_gradients(state, grads, cfg), step_info(record)
+    return apply_gradients(state, grads, cfg), step_info(record), record
 
 
 # --------------------------------------------------------------- execution
