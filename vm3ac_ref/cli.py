@@ -41,13 +41,37 @@ EXIT_CONFIG = 2
 EXIT_STOPPED = 1
 
 
-def parse_sets(pairs: list[str] | None) -> dict[str, str]:
-    """``["a=1", "b=x,y"]`` -> ``{"a": "1", "b": "x,y"}`` (later pairs win)."""
+# The fields that ``vm3ac train`` also takes as a flag: field -> (scope, flag).
+FLAG_FIELDS = {
+    "env": ("train", "--env"),
+    "algo": ("algo", "--algo"),
+    "total_steps": ("train", "--steps"),
+    "seed": ("train", "--seed"),
+}
+
+
+def parse_sets(pairs: list[str] | None, flags: dict[str, object] | None = None) -> dict[str, str]:
+    """``["a=1", "b=x,y"]`` -> ``{"a": "1", "b": "x,y"}`` (later pairs win).
+
+    ``flags`` holds the values of the flags of :data:`FLAG_FIELDS` by field
+    name (None: not given).  A pair that sets one of those fields (bare or
+    with its scope, e.g. ``seed`` or ``train.seed``) while its flag is given
+    is refused: the value would be given twice, and one would silently win.
+    """
     out: dict[str, str] = {}
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
         if not sep or not key.strip():
             raise ValueError(f"--set {pair!r}: expected field=value")
+        scope, _, name = key.strip().rpartition(".")
+        if name in FLAG_FIELDS and scope in ("", FLAG_FIELDS[name][0]):
+            given = (flags or {}).get(name)
+            if given is not None:
+                flag = FLAG_FIELDS[name][1]
+                raise ValueError(
+                    f"--set {pair!r} conflicts with {flag} {given}: give {name} once, "
+                    f"with {flag} or with --set"
+                )
         out[key.strip()] = value.strip()
     return out
 
@@ -116,13 +140,14 @@ def cmd_train(args) -> int:
         return 0
     if args.env is None or args.out is None:
         raise ValueError("train: --env and --out are required (or --resume RUN_DIR)")
-    overrides: dict[str, object] = parse_sets(args.set)
+    flags = {"env": args.env, "algo": args.algo, "total_steps": args.steps, "seed": args.seed}
+    overrides: dict[str, object] = parse_sets(args.set, flags)
     overrides |= {
         k: v for k, v in (("total_steps", args.steps), ("seed", args.seed)) if v is not None
     }
     if args.env_set:
         overrides["env_kwargs"] = train.parse_env_sets(args.env_set)  # D-174
-    config = resolve_config(args.env, args.algo or "vm3ac", overrides)
+    config = resolve_config(args.env, args.algo or "vm3ac", overrides, training=True)  # D-175
     train.train(config, args.out, progress=progress)
     return 0
 
