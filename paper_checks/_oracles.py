@@ -140,3 +140,88 @@ def gaussian_kl(cov_p: np.ndarray, cov_q: np.ndarray) -> float:
     logdet_q = np.linalg.slogdet(cov_q)[1]
     logdet_p = np.linalg.slogdet(cov_p)[1]
     return 0.5 * (trace - d + logdet_q - logdet_p)
+
+
+# ------------------------------------------------- regularised values, from the definitions
+# Plain arrays only (no tabular objects): ``tables[k] (S, Z, A_k)``, ``prior (Z,)``,
+# ``q_tables[(j, i)] (S, A_i, A_j) = q(a^j | a^i, s)``, ``transitions (S, K, S)`` and
+# ``rewards (N, S, K)`` with K the row-major joint index.
+def mi_coefficient(beta: float, mi_coef: str, n_agents: int) -> float:
+    """``c`` written from the paper: beta/N (eq:obj_mmi_bound_agent), beta/(N-1) (E1), or 0."""
+    return {"paper": beta / n_agents, "bound": beta / (n_agents - 1), "none": 0.0}[mi_coef]
+
+
+def state_joint(tables, prior: np.ndarray, s: int) -> np.ndarray:
+    """``p_s(a^1, ..., a^N) = sum_z p(z) prod_k pi^k(a^k | s, z)``, shape ``(A1, ..., AN)``."""
+    return latent_joint(prior, [t[s] for t in tables])
+
+
+def agent_regularizer_from_definition(
+    tables, prior, q_tables, i: int, beta: float, entropy_mode: str, mi_coef: str
+) -> np.ndarray:
+    """``h_i(s)`` of eq:bellman2 from its definition (notes 1.1, 3.2), by scipy; ``(S,)``.
+
+    ``beta H(pi_bar^i(. | s))`` (``marginal``), ``beta sum_z p(z) H(pi^i(. | s, z))``
+    (``conditional``) or 0 (``none``), plus ``c sum_{j != i} E_{p_s}[log q(a^j | a^i, s)
+    + log q(a^i | a^j, s)]`` with the pair marginals of the latent joint.
+    """
+    n, n_s = len(tables), tables[0].shape[0]
+    c = mi_coefficient(beta, mi_coef, n)
+    h = np.zeros(n_s)
+    for s in range(n_s):
+        if entropy_mode == "marginal":
+            h[s] += beta * entropy(prior @ tables[i][s])
+        elif entropy_mode == "conditional":
+            h[s] += beta * float(prior @ entropy(tables[i][s]))
+        joint = state_joint(tables, prior, s)
+        for j in range(n):
+            if j != i and c != 0.0:
+                p_ij = pair_marginal(joint, i, j)  # (Ai, Aj)
+                h[s] += c * expected_log(p_ij, q_tables[(j, i)][s])  # log q(a^j | a^i)
+                h[s] += c * expected_log(p_ij.T, q_tables[(i, j)][s])  # log q(a^i | a^j)
+    return h
+
+
+def joint_policy_table(tables, prior) -> np.ndarray:
+    """``pi(a | s)`` flattened row-major over joint actions, ``(S, K)``."""
+    return np.stack([state_joint(tables, prior, s).reshape(-1) for s in range(tables[0].shape[0])])
+
+
+def q_pi_from_definition(
+    transitions, rewards, gamma, tables, prior, q_tables, beta, entropy_mode, mi_coef
+) -> np.ndarray:
+    """``Q_i^pi`` of eq:value_function1/2 for every agent, ``(N, S, K)``, by a numpy solve.
+
+    ``V_i = (I - gamma P_S)^{-1} (r_bar_i + h_i)`` with ``P_S(s'|s) = sum_a pi(a|s) T(s'|s,a)``
+    and ``r_bar_i(s) = sum_a pi(a|s) r^i(s,a)``, then ``Q_i = r^i + gamma T V_i``.
+    """
+    n, n_s = len(tables), transitions.shape[0]
+    pi = joint_policy_table(tables, prior)  # (S, K)
+    p_s = np.einsum("sk,skt->st", pi, transitions)  # (S, S)
+    out = np.empty_like(rewards, dtype=np.float64)
+    for i in range(n):
+        h = agent_regularizer_from_definition(
+            tables, prior, q_tables, i, beta, entropy_mode, mi_coef
+        )
+        r_bar = np.einsum("sk,sk->s", pi, rewards[i])  # (S,)
+        v = np.linalg.solve(np.eye(n_s) - gamma * p_s, r_bar + h)  # (S,)
+        out[i] = rewards[i] + gamma * transitions @ v
+    return out
+
+
+def improvement_objective_from_definition(
+    tables, prior, q_tables, i, q_old_i, beta, entropy_mode, mi_coef
+) -> np.ndarray:
+    """``F_s(pi, q) = sum_a pi(a|s) Q_old(s, a) + h_i(s)`` of eq:policy_improvement; ``(S,)``."""
+    pi = joint_policy_table(tables, prior)  # (S, K)
+    h = agent_regularizer_from_definition(tables, prior, q_tables, i, beta, entropy_mode, mi_coef)
+    return np.einsum("sk,sk->s", pi, q_old_i) + h
+
+
+def exact_conditional_table(tables, prior, j: int, i: int) -> np.ndarray:
+    """``p(a^j | a^i, s)`` of the latent joint, ``(S, A_i, A_j)``; uniform rows where p(a^i) = 0."""
+    rows = []
+    for s in range(tables[0].shape[0]):
+        cond, _ = conditional_rows(pair_marginal(state_joint(tables, prior, s), i, j))
+        rows.append(cond)
+    return np.stack(rows)

@@ -10,7 +10,18 @@ facts on random finite games (notes Sec. 3.3, items 1-4):
 3. geometric convergence ``||Q^k - Q^pi|| <= gamma^k ||Q^0 - Q^pi||`` and the
    a-posteriori bound ``||Q^k - Q^pi|| <= gamma / (1 - gamma) ||Q^k - Q^{k-1}||``;
 4. the fixed point equals the linear solve of ``(I - gamma P^pi) Q = r_pi``
-   and the independent state-value route of eq:value_function1.
+   and the state-value route of eq:value_function1;
+5. the fixed point equals ``Q_i^pi`` computed in ``paper_checks._oracles`` from
+   the paper's definition (eq:value_function1/2 with the regulariser of
+   eq:bellman2 built from scipy entropies and log-q expectations of the latent
+   joint, then a numpy solve), a route that shares no code with
+   ``tabular.evaluation.regularizer``.  Items 1-3 hold for any ``h`` (it cancels
+   in ``T Q - T Q'``) and the routes of item 4 share ``regularizer()``, so item
+   5 is the check that sees the regulariser.
+
+The draws are non-degenerate (``paper_checks.strategies``: gamma >= 0.3,
+beta >= 0.05, a regulariser present, two actions or more); gamma = 0, beta = 0,
+no regulariser and a single-action agent run as explicit examples.
 
 Code under test: ``tabular.evaluation``.  Item 5 (the proof's operator) is in
 ``test_lemma1_proof_operator_erratum.py``; the hypotheses (E6) in
@@ -22,7 +33,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings
 
-from paper_checks.strategies import instances, q_scale
+from paper_checks._oracles import q_pi_from_definition
+from paper_checks.strategies import instances, q_scale, with_degenerate_corners
 from tabular.evaluation import (
     bellman_iterates,
     bellman_operator,
@@ -47,6 +59,8 @@ N_GEOMETRIC_STEPS = 60
 FIXED_POINT_TOL = 1e-10
 ITERATION_TOL = 1e-9
 ROUTES_TOL = 1e-9
+# Item 5: two linear solves of the same system, conditioned as above.
+DEFINITION_TOL = 1e-9
 # Magnitude of the arbitrary Q tables of item 1 (notes 3.3: up to 1e3).
 Q_MAGNITUDE = 1e3
 
@@ -58,6 +72,7 @@ def _random_q_table(rng, game, magnitude):
 
 @settings(max_examples=N_EXAMPLES)
 @given(instances())
+@with_degenerate_corners()
 def test_lemma1_operator_is_gamma_contraction(inst):
     rng = inst.rng
     g, p, q, o = inst.game, inst.policy, inst.q, inst.objective
@@ -71,6 +86,7 @@ def test_lemma1_operator_is_gamma_contraction(inst):
 
 @settings(max_examples=N_EXAMPLES)
 @given(instances())
+@with_degenerate_corners()
 def test_lemma1_contraction_is_tight_under_constant_shift(inst):
     rng = inst.rng
     g, p, q, o = inst.game, inst.policy, inst.q, inst.objective
@@ -84,6 +100,7 @@ def test_lemma1_contraction_is_tight_under_constant_shift(inst):
 
 @settings(max_examples=N_EXAMPLES)
 @given(instances())
+@with_degenerate_corners()
 def test_lemma1_iterates_converge_geometrically_at_rate_gamma(inst):
     g, p, q, o = inst.game, inst.policy, inst.q, inst.objective
     q_pi = evaluate_exact(g, p, q, o)  # (N, S, K)
@@ -101,6 +118,7 @@ def test_lemma1_iterates_converge_geometrically_at_rate_gamma(inst):
 
 @settings(max_examples=N_EXAMPLES)
 @given(instances())
+@with_degenerate_corners()
 def test_lemma1_fixed_point_equals_linear_solve_and_state_value_route(inst):
     g, p, q, o = inst.game, inst.policy, inst.q, inst.objective
     q_solve = evaluate_exact(g, p, q, o)  # (N, S, K)
@@ -112,3 +130,15 @@ def test_lemma1_fixed_point_equals_linear_solve_and_state_value_route(inst):
     assert np.max(np.abs(q_iter - q_solve)) <= ITERATION_TOL * scale
     _, q_route = evaluate_state_values(g, p, q, o)  # eq:value_function1 -> eq:value_function2
     assert np.max(np.abs(q_route - q_solve)) <= ROUTES_TOL * scale
+
+
+@settings(max_examples=N_EXAMPLES)
+@given(instances())
+@with_degenerate_corners()
+def test_lemma1_fixed_point_equals_q_pi_from_the_definition_of_the_regulariser(inst):
+    g, p, q, o = inst.game, inst.policy, inst.q, inst.objective
+    q_solve = evaluate_exact(g, p, q, o)  # (N, S, K)
+    q_def = q_pi_from_definition(
+        g.transitions, g.rewards, g.gamma, p.tables, p.prior, q.tables, o.beta, o.entropy, o.mi_coef
+    )  # (N, S, K)
+    assert np.max(np.abs(q_def - q_solve)) <= DEFINITION_TOL * q_scale(q_solve)

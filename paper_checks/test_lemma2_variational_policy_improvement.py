@@ -12,7 +12,18 @@ with arbitrary full-support ``q_old`` (notes Sec. 3.5, items 1-5):
 3.   per state ``F_s(pi_new, q_new) >= V_i^old(s)``;
 4.   ``Q_new >= Q_old`` elementwise and ``V_new >= V_old``, also for repeated
      steps that approach the agent's optimum;
-5.   the proof's chain ``Q_old <= T_new Q_old <= T_new^2 Q_old <= ... -> Q_new``.
+5.   the proof's chain ``Q_old <= T_new Q_old <= T_new^2 Q_old <= ... -> Q_new``;
+6.   the step does something (items 3-5 accept a step that returns the old
+     policy): with a latent (``|Z| >= 2``), per state ``F_s(pi_new, q_new)`` is at
+     least ``max_pi F_s(pi, q_1)``, found by a SciPy optimiser (L-BFGS-B on
+     softmax logits), where ``q_1`` is the exact conditional of ``pi_old`` (the
+     solver's first q-step, computed in ``paper_checks._oracles``) and ``F_s``
+     is evaluated from its definition in ``paper_checks._oracles``; where
+     ``pi_old`` is not stationary this is a strict improvement over
+     ``F_s(pi_old, q_1) >= V_i^old(s)``.
+
+The draws are non-degenerate (``paper_checks.strategies``); gamma = 0, beta = 0,
+no regulariser and a single-action agent run as explicit examples of items 3-5.
 
 The negative controls (item 6) are ``test_lemma2_*_erratum.py``.  Code under
 test: ``tabular.improvement`` and ``tabular.evaluation``.
@@ -25,7 +36,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from paper_checks.strategies import instances, q_scale
+from paper_checks._oracles import exact_conditional_table, improvement_objective_from_definition
+from paper_checks.strategies import instances, q_scale, with_degenerate_corners
 from tabular.evaluation import bellman_iterates, evaluate_state_values, steps_for_accuracy
 from tabular.improvement import closed_form_improvement, improve_agent, improvement_objective
 from tabular.information import exact_q
@@ -51,6 +63,13 @@ N_RANDOM_COMPETITORS = 5
 N_REPEATED_STEPS = 8
 # The two solver checks run a BFGS oracle or 100 solver rounds per example: fewer examples.
 N_SOLVER_EXAMPLES = 20
+# Item 6: L-BFGS-B with finite-difference gradients reaches max F to ~1e-9 relative;
+# the solver's later rounds only add to F, so it may not fall below the optimum by more.
+PI_ORACLE_TOL = 1e-7
+# A state where one exact pi-step gains more than this is "not stationary" (strict gain).
+NOT_STATIONARY_GAP = 1e-4
+# Item 6 runs one small optimisation per state: fewer, smaller examples.
+N_IMPROVEMENT_EXAMPLES = 15
 
 
 def _step(inst, i):
@@ -61,19 +80,24 @@ def _step(inst, i):
     return v_old, q_old, p_new, q_new
 
 
+AGENTS = st.integers(0, 2)  # reduced modulo N
+
+
 @settings(max_examples=N_EXAMPLES)
-@given(instances(), st.data())
-def test_lemma2_per_state_objective_does_not_decrease(inst, data):
-    i = data.draw(st.integers(0, inst.game.n_agents - 1), label="agent")
+@given(instances(), AGENTS)
+@with_degenerate_corners(0)
+def test_lemma2_per_state_objective_does_not_decrease(inst, agent):
+    i = agent % inst.game.n_agents
     v_old, q_old, p_new, q_new = _step(inst, i)
     f_new = improvement_objective(inst.game, p_new, q_new, i, q_old[i], inst.objective)
     assert np.all(f_new >= v_old[i] - MONO_TOL * q_scale(q_old))
 
 
 @settings(max_examples=N_EXAMPLES)
-@given(instances(), st.data())
-def test_lemma2_new_q_dominates_old_elementwise(inst, data):
-    i = data.draw(st.integers(0, inst.game.n_agents - 1), label="agent")
+@given(instances(), AGENTS)
+@with_degenerate_corners(1)
+def test_lemma2_new_q_dominates_old_elementwise(inst, agent):
+    i = agent % inst.game.n_agents
     v_old, q_old, p_new, q_new = _step(inst, i)
     v_new, q_values_new = evaluate_state_values(inst.game, p_new, q_new, inst.objective)
     tol = MONO_TOL * q_scale(q_old)
@@ -82,9 +106,10 @@ def test_lemma2_new_q_dominates_old_elementwise(inst, data):
 
 
 @settings(max_examples=N_EXAMPLES)
-@given(instances(), st.data())
-def test_lemma2_proof_chain_is_monotone_and_reaches_q_new(inst, data):
-    i = data.draw(st.integers(0, inst.game.n_agents - 1), label="agent")
+@given(instances(), AGENTS)
+@with_degenerate_corners(0)
+def test_lemma2_proof_chain_is_monotone_and_reaches_q_new(inst, agent):
+    i = agent % inst.game.n_agents
     g, o = inst.game, inst.objective
     _, q_old, p_new, q_new = _step(inst, i)
     _, q_values_new = evaluate_state_values(g, p_new, q_new, o)
@@ -163,3 +188,56 @@ def test_lemma2_alternating_solver_converges_to_the_closed_form(inst, data):
         g, inst.policy, inst.q, i, q_old[i], o, solver="alternating", n_rounds=CONVERGENCE_ROUNDS
     )
     assert np.max(np.abs(p_alt.tables[i] - closed)) <= CONVERGENCE_TOL
+
+
+def _softmax(x: np.ndarray) -> np.ndarray:
+    e = np.exp(x - x.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+def _max_over_pi_at_fixed_q(inst, i, q_tables, q_old_i):
+    """``max_pi F_s(pi, q)`` per state by L-BFGS-B on the logits of ``pi^i(. | s, z)``; ``(S,)``."""
+    p, o = inst.policy, inst.objective
+    _, n_z, n_a = p.tables[i].shape
+    best = np.empty(p.n_states)
+    for s in range(p.n_states):
+        tabs = [t[s : s + 1] for t in p.tables]
+        qs = {k: v[s : s + 1] for k, v in q_tables.items()}
+
+        def neg_f(x, tabs=tabs, qs=qs, s=s):
+            tabs = [*tabs[:i], _softmax(x.reshape(1, n_z, n_a)), *tabs[i + 1 :]]
+            f = improvement_objective_from_definition(
+                tabs, p.prior, qs, i, q_old_i[s : s + 1], o.beta, o.entropy, o.mi_coef
+            )
+            return -f[0]
+
+        x0 = np.log(p.tables[i][s]).ravel()  # start at pi_old
+        res = minimize(neg_f, x0, method="L-BFGS-B", options={"gtol": 1e-10, "ftol": 1e-15})
+        best[s] = -res.fun
+    return best
+
+
+@settings(max_examples=N_IMPROVEMENT_EXAMPLES)
+@given(instances(max_states=2, min_latents=2, mi_coefs=("paper", "bound")), AGENTS)
+def test_lemma2_step_is_at_least_the_exact_pi_step_at_fixed_q_and_strictly_improves(inst, agent):
+    i = agent % inst.game.n_agents
+    g, p, o = inst.game, inst.policy, inst.objective
+    v_old, q_old, p_new, q_new = _step(inst, i)
+    q1 = dict(inst.q.tables)  # the first q-step: exact conditionals of pi_old for i's pairs
+    for j in range(g.n_agents):
+        if j != i:
+            q1[(j, i)] = exact_conditional_table(p.tables, p.prior, j, i)
+            q1[(i, j)] = exact_conditional_table(p.tables, p.prior, i, j)
+
+    def f_def(policy, q_tables):
+        return improvement_objective_from_definition(
+            policy.tables, policy.prior, q_tables, i, q_old[i], o.beta, o.entropy, o.mi_coef
+        )  # (S,)
+
+    f_new, f_old_q1 = f_def(p_new, q_new.tables), f_def(p, q1)
+    f_best_pi = _max_over_pi_at_fixed_q(inst, i, q1, q_old[i])  # (S,)
+    scale = q_scale(q_old)
+    assert np.all(f_old_q1 >= v_old[i] - MONO_TOL * scale)  # Gibbs: the q-step cannot lose
+    assert np.all(f_new >= f_best_pi - PI_ORACLE_TOL * scale)
+    moving = f_best_pi - f_old_q1 > NOT_STATIONARY_GAP * scale  # (S,)
+    assert np.all(f_new[moving] - v_old[i][moving] > NOT_STATIONARY_GAP * scale / 2)
