@@ -11,13 +11,10 @@ import zipfile
 import numpy as np
 import pytest
 
-from vm3ac_ref import rundir
-from vm3ac_ref.algorithms import algorithm_for, resolve_config
-from vm3ac_ref.batch import Dims
-from vm3ac_ref.buffer import ReplayBuffer
+from vm3ac_ref import interrupt, rundir
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.io import json_array, write_json, write_npz
 
-DIMS = Dims(n_agents=3, obs_dim=18, act_dim=2, x_dim=30)  # cn3's
 # A child process has this long to take the lock and say so.
 CHILD_TIMEOUT = 30
 
@@ -239,37 +236,6 @@ def test_check_env_trusted(saved, given, trust, match):
             rundir.check_env_trusted(saved, given, trust, "run/checkpoint.npz")
 
 
-# ---------------------------------------------------------------- memory
-def test_buffer_bytes_is_the_allocated_buffer():
-    for dtype in ("float64", "float32"):
-        buf = ReplayBuffer(37, DIMS, dtype)
-        assert rundir.buffer_bytes(37, DIMS, dtype) == sum(a.nbytes for a in buf.arrays.values())
-
-
-@pytest.mark.parametrize("algo", ["vm3ac", "ma-sac", "i-sac", "maddpg", "maven"])
-def test_network_bytes_count_the_initialized_buffers(algo):
-    config = resolve_config("cn3", algo, {"hidden": "16,8", "batch_size": 4})
-    state = algorithm_for(config.algo).init_state(np.random.default_rng(0), DIMS, config.algo)
-    optimized = sum(p.flat.nbytes for p in state.params.values())  # initialized for real
-    expected = 4 * optimized + state.target.flat.nbytes  # params, grads, Adam m and v; target
-    est = rundir.memory_estimate(config, DIMS)
-    assert est.networks == expected
-    assert est.total == est.buffer + est.networks + est.batch
-
-
-def test_check_memory_refuses_what_cannot_fit_naming_the_parts():
-    config = resolve_config("cn3", "vm3ac", {"buffer_size": 10**9})
-    est = rundir.memory_estimate(config, DIMS)
-    assert rundir.check_memory(config, DIMS, available=est.total) == est
-    with pytest.raises(ValueError, match=r"needs at least .* GiB: replay buffer \(buffer_size="):
-        rundir.check_memory(config, DIMS, available=est.total - 1)
-    wide = resolve_config("cn3", "vm3ac", {"hidden": "1000000,1000000"})
-    with pytest.raises(ValueError, match=r"networks \(hidden=\(1000000, 1000000\)\)"):
-        rundir.check_memory(wide, DIMS)  # about 10^13 parameters against this machine
-    available, source = rundir.available_memory()
-    assert available is None or (available > 0 and source)
-
-
 # ------------------------------------------------------------- checkpoints
 def valid_checkpoint(path):
     write_npz(path, {"meta": json_array({"config": {}, "step": 0}), "x": np.arange(1000.0)})
@@ -297,17 +263,6 @@ def test_a_damaged_checkpoint_is_a_one_line_error_naming_the_file(tmp_path, dama
         rundir.read_checkpoint_file(path)
     assert "\n" not in str(info.value)
     assert zipfile.is_zipfile(path) or damage in ("truncate", "garbage")
-
-
-# -------------------------------------------------------------- Ctrl-C
-def test_the_first_ctrl_c_is_deferred_and_a_second_interrupts():
-    before = signal.getsignal(signal.SIGINT)
-    with rundir.DeferredInterrupt() as stop:
-        os.kill(os.getpid(), signal.SIGINT)
-        assert stop.requested
-        with pytest.raises(KeyboardInterrupt):
-            os.kill(os.getpid(), signal.SIGINT)
-    assert signal.getsignal(signal.SIGINT) is before
 
 
 # ------------------------------------------------------- the writer's session
@@ -360,8 +315,9 @@ def test_messages_give_commands_that_name_an_untrusted_env(tmp_path):
         rundir.resume_command(tmp_path / "a b", "cn3") == f"vm3ac train --resume '{tmp_path}/a b'"
     )
     assert rundir.resume_command("r", "m:f").endswith("--resume r --env m:f")
-    e = rundir.interrupted(12, "r", "cn3")
-    assert e.step == 12 and "at step 12; checkpoint written to r/checkpoint.npz" in str(e)
+    e = interrupt.interrupted(12, "r", "cn3")
+    assert isinstance(e, KeyboardInterrupt) and e.step == 12
+    assert "at step 12; checkpoint written to r/checkpoint.npz" in str(e)
     assert "`vm3ac train --resume r`" in str(e)
     assert "no checkpoint.npz" in rundir.no_checkpoint_message(tmp_path)
     (tmp_path / "config.json").write_text("{}")

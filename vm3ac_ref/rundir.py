@@ -22,27 +22,22 @@ training entry points use before they build anything (D-180..D-184):
   naming the fields that differ (D-182);
 - :func:`check_env_trusted`: a ``module:attr`` environment read from a file
   is imported only when the caller names it again (D-183);
-- :func:`memory_estimate` / :func:`check_memory`: what a configuration needs
-  (buffer + networks + a batch) against the memory available;
 - :func:`read_checkpoint_file`: a truncated or corrupted ``checkpoint.npz``
-  is a one-line ValueError naming the file;
-- :class:`DeferredInterrupt`: Ctrl-C during training is taken at the next
-  step boundary, where a checkpoint is consistent.
+  is a one-line ValueError naming the file.
+
+The memory check before a run is allocated is :mod:`vm3ac_ref.memory`; Ctrl-C
+at a step boundary is :mod:`vm3ac_ref.interrupt` (D-184).
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
-import math
 import os
 import re
 import shlex
-import signal
 import socket
 import sys
-import threading
 import time
 import zipfile
 from collections.abc import Mapping
@@ -67,12 +62,6 @@ RESUMABLE_FIELDS = ("train.total_steps",)
 HOLDER_WAIT = 1.0
 # Attempts to lock a lock file that its releasing holder unlinks meanwhile.
 LOCK_ATTEMPTS = 20
-# Every optimized network buffer holds parameters, gradients and Adam's two
-# moments at once; a target buffer only its parameters.
-OPTIMIZED_COPIES, TARGET_COPIES = 4, 1
-# A batch keeps each layer's input and output for the backward pass, and the
-# backward one array of the same size: at least twice the activations.
-BATCH_COPIES = 2
 
 
 class RunDirLocked(ValueError):
@@ -511,116 +500,6 @@ def check_env_trusted(saved: str, given: str | None, trust: bool, source) -> Non
         )
 
 
-# ---------------------------------------------------------------- memory
-@dataclasses.dataclass(frozen=True)
-class MemoryEstimate:
-    """Bytes a configuration needs at least: replay buffer, networks, one batch."""
-
-    buffer: int
-    networks: int
-    batch: int
-
-    @property
-    def total(self) -> int:
-        """The sum of the three parts."""
-        return self.buffer + self.networks + self.batch
-
-
-def buffer_bytes(capacity: int, dims, dtype) -> int:
-    """Exact bytes of a ReplayBuffer of ``capacity`` (buffer.py's fields and types)."""
-    f = np.dtype(dtype).itemsize
-    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
-    floats = 2 * X + 2 * N * O + N * A + N + 1  # x, x', o, o', a, r, terminated
-    return int(capacity) * (floats * f + 1 + 8)  # + truncated (bool), latent (int64)
-
-
-def memory_estimate(config, dims) -> MemoryEstimate:
-    """What ``config`` (a RunConfig) needs at least for environment dims ``dims``.
-
-    The buffer exactly; the networks from the algorithm's ``buffer_layouts``
-    (parameters, gradients and two Adam moments of each optimized buffer, the
-    target's parameters); a batch as twice the layer inputs and outputs of
-    every network for ``batch_size`` samples.  No allocation happens here.
-    """
-    from vm3ac_ref.algorithms import algorithm_for
-
-    cfg = config.algo
-    f = np.dtype(cfg.dtype).itemsize
-    layouts = algorithm_for(cfg).module.buffer_layouts(dims, cfg)
-    nets = acts = 0
-    for name, shapes in layouts.items():
-        n_params = sum(math.prod(s) for s in shapes.values())
-        nets += n_params * (TARGET_COPIES if name == "target" else OPTIMIZED_COPIES)
-        if name != "target":
-            acts += sum(s[0] * (s[1] + s[2]) for s in shapes.values() if len(s) == 3)
-    return MemoryEstimate(
-        buffer=buffer_bytes(config.train.buffer_size, dims, cfg.dtype),
-        networks=nets * f,
-        batch=BATCH_COPIES * cfg.batch_size * acts * f,
-    )
-
-
-def _meminfo_available(path: str = "/proc/meminfo") -> int | None:
-    try:
-        with open(path, encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def _cgroup_available() -> int | None:
-    """memory.max - memory.current of this process's cgroup (v2), if limited."""
-    try:
-        with open("/proc/self/cgroup", encoding="ascii") as fh:
-            rel = fh.read().strip().split("::", 1)[1]
-        base = Path("/sys/fs/cgroup") / rel.lstrip("/")
-        limit = (base / "memory.max").read_text().strip()
-        if limit == "max":
-            return None
-        return int(limit) - int((base / "memory.current").read_text())
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def available_memory() -> tuple[int | None, str]:
-    """Bytes this process may still allocate and where the number comes from."""
-    candidates = [(_meminfo_available(), "MemAvailable in /proc/meminfo")]
-    candidates.append((_cgroup_available(), "the cgroup's memory.max"))
-    if candidates[0][0] is None:
-        try:
-            pages = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            pages = None
-        candidates.append((pages, "os.sysconf available pages"))
-    known = [(b, s) for b, s in candidates if b is not None]
-    return min(known) if known else (None, "unknown")
-
-
-def _gib(n: int) -> str:
-    return f"{n / 2**30:.3g} GiB"
-
-
-def check_memory(config, dims, available: int | None = None) -> MemoryEstimate:
-    """ValueError when :func:`memory_estimate` exceeds the memory available; else the estimate."""
-    est = memory_estimate(config, dims)
-    source = "given"
-    if available is None:
-        available, source = available_memory()
-    if available is not None and est.total > available:
-        a, t = config.algo, config.train
-        raise ValueError(
-            f"the configuration needs at least {_gib(est.total)}: replay buffer "
-            f"(buffer_size={t.buffer_size}) {_gib(est.buffer)}, networks "
-            f"(hidden={tuple(a.hidden)}) {_gib(est.networks)}, a batch "
-            f"(batch_size={a.batch_size}) {_gib(est.batch)}; only {_gib(available)} is "
-            f"available ({source}); reduce buffer_size, hidden or batch_size"
-        )
-    return est
-
-
 # ------------------------------------------------------------- checkpoints
 def read_checkpoint_file(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
     """``(arrays, meta)`` of a checkpoint, or a ValueError naming the file and the fault.
@@ -669,53 +548,3 @@ def read_checkpoint_meta(path: str | os.PathLike) -> dict:
 def _fault(e: BaseException) -> str:
     text = re.sub(r"\s+", " ", str(e)).strip()
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
-
-
-# -------------------------------------------------------------- Ctrl-C
-class Interrupted(Exception):
-    """Training stopped by Ctrl-C (SIGINT) at a step boundary, after a checkpoint."""
-
-    def __init__(self, message: str, step: int):
-        super().__init__(message)
-        self.step = step
-
-
-def interrupted(step: int, directory: str | os.PathLike, env_name: str | None) -> Interrupted:
-    """The :class:`Interrupted` raised once the checkpoint at ``step`` is written."""
-    d = Path(directory)
-    return Interrupted(
-        f"interrupted (Ctrl-C) at step {step}; checkpoint written to {d / CHECKPOINT}; "
-        f"continue with `{resume_command(d, env_name)}`",
-        step,
-    )
-
-
-class DeferredInterrupt:
-    """While active, the first SIGINT only sets :attr:`requested`; a second one interrupts.
-
-    The training loop polls :attr:`requested` between steps, so a Ctrl-C is
-    taken where the run's state is consistent and a checkpoint is exact.
-    Outside the main thread (where signal handlers cannot be set) it does
-    nothing and SIGINT behaves as usual.
-    """
-
-    def __init__(self):
-        self.requested = False
-        self._previous = None
-        self._active = False
-
-    def _handler(self, signum, frame) -> None:
-        if self.requested:  # a second Ctrl-C: stop now, without a new checkpoint
-            raise KeyboardInterrupt
-        self.requested = True
-
-    def __enter__(self) -> DeferredInterrupt:
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
-            self._active = True
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self._active:
-            signal.signal(signal.SIGINT, self._previous)
-            self._active = False
