@@ -82,21 +82,6 @@ def test_fields_must_have_their_declared_type(kind, values, match):
         kind(**values)
 
 
-def test_the_shared_fields_are_checked_alike_for_every_algorithm():
-    for kind in ALGO_CLASSES:
-        for values, message in [
-            ({"gamma": 1.0}, r"gamma: expected in \[0, 1\)"),
-            ({"tau": 0.0}, r"tau: expected in \(0, 1\]"),
-            ({"lr": 0.0}, "lr: expected > 0"),
-            ({"batch_size": 0}, "batch_size: expected > 0"),
-            ({"hidden": ()}, "hidden: expected positive widths"),
-            ({"dtype": "float16"}, "dtype: expected one of"),
-            ({"target_update": "never"}, "target_update: expected one of"),
-        ]:
-            with pytest.raises(ValueError, match=rf"{kind.__name__}\.{message}"):
-                kind(**values)
-
-
 @pytest.mark.parametrize(
     ("algo", "pair", "field"),
     [

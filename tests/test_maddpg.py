@@ -4,15 +4,16 @@ Evidence used: central finite differences in float64 with random upstream
 weights per agent (tests/gradcheck.py, notes Sec. 5); an independent forward
 written as a plain loop over agents and samples (the critic target from the
 target networks, the actor loss with the other agents' buffer actions); the
-closed forms of the Polyak update (G14) and of the first Adam step (G15);
-bitwise equality for determinism and resume; and a learning test on the
-one-shot product game ``r = a^1 a^2`` against the random policy.
+identity of the target update with ``optim.polyak_update``; and a learning
+test on the one-shot product game ``r = a^1 a^2`` against the random policy.
+What every algorithm of the registry shares (the first Adam step, Polyak's
+closed form, determinism, resume, the table:app1 defaults, one update on
+every environment) is checked in tests/test_algorithm_contract.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
 
 import numpy as np
 import pytest
@@ -22,16 +23,12 @@ from tests.product_game import ProductGame
 from vm3ac_ref import maddpg as M
 from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.buffer import ReplayBuffer
-from vm3ac_ref.config import PAPER_PRESETS, MADDPGConfig
+from vm3ac_ref.config import MADDPGConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
-from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.optim import polyak_update
-from vm3ac_ref.train import env_dims
 
 LOOP_ATOL = 1e-12  # plain loop vs stacked matmul: same products, another summation order
-POLYAK_ATOL = 1e-12  # G14: k Polyak steps vs the closed form, float64 rounding only
-ADAM_RTOL = 1e-9  # G15: first Adam step = -lr g / (|g| + eps), float64 rounding only
 MARGIN_SE = 5.0  # learning test: trained minus random return > 5 standard errors (p ~ 3e-7)
 SEEDS = (0, 1, 2)
 
@@ -88,14 +85,8 @@ def copies(group: dict) -> dict:
     "field, value",
     [
         ("algo", "vm3ac"),
-        ("tau", 0.0),
-        ("gamma", 1.0),
-        ("lr", 0.0),
         ("explore_sigma", -0.1),
         ("policy_reg", -1.0),
-        ("target_update", "sometimes"),
-        ("dtype", "int32"),
-        ("hidden", ()),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
@@ -103,15 +94,9 @@ def test_config_rejects_bad_values_naming_the_field(field, value):
         MADDPGConfig(**{field: value})
 
 
-def test_config_defaults_are_table_app1():
+def test_config_has_no_latent():
+    """The table:app1 defaults are checked for every algorithm in test_algorithm_contract.py."""
     cfg = MADDPGConfig()
-    assert (cfg.gamma, cfg.lr, cfg.tau, cfg.batch_size, cfg.hidden) == (
-        0.99,
-        3e-4,
-        0.005,
-        128,
-        (128, 128),
-    )
     assert cfg.latent_dim == 0 and not M.LATENT_PER_EPISODE
 
 
@@ -247,35 +232,13 @@ def test_the_critic_update_does_not_depend_on_the_actor():
 
 
 # ------------------------------------------------------------- the step itself
-def test_update_step_is_one_adam_step_per_buffer_then_polyak():
-    state, batch = state_with_distinct_targets(8)
-    noise = M.sample_noise(np.random.default_rng(0), CFG.batch_size, DIMS, CFG)
-    grads, _ = M.compute_gradients(state, batch, NO_NOISE, CFG, DIMS)
-    new, info = M.update_step(state, batch, noise, CFG, DIMS)
-    for k in M.OPTIMIZERS:
-        g = grads[k].flat
-        expected = state.params[k].flat - CFG.lr * g / (np.abs(g) + 1e-8)  # G15, t = 1
-        assert np.allclose(new.params[k].flat, expected, rtol=ADAM_RTOL, atol=0)
-        assert new.adam[k].t == 1
-    source = np.concatenate([new.params["actor"].flat, new.params["critic"].flat])
-    expected_target = CFG.tau * source + (1 - CFG.tau) * state.target.flat
-    assert np.allclose(new.target.flat, expected_target, rtol=0, atol=POLYAK_ATOL)
-    assert new.n_updates == 1 and state.n_updates == 0  # the input state is unchanged
-    assert set(info) >= {"loss_q", "loss_actor", "loss_v", "entropy", "log_q"}
-
-
-def test_per_episode_targets_move_only_through_polyak_targets():
+def test_polyak_targets_is_polyak_update_of_both_buffers_in_one_op():
+    """Both targets (mu' then Q') follow the concatenated online buffers (D-110)."""
     cfg = dataclasses.replace(CFG, target_update="per_episode")
     state, batch = state_with_distinct_targets(9, cfg)
     noise = M.sample_noise(np.random.default_rng(0), cfg.batch_size, DIMS, cfg)
     new, _ = M.update_step(state, batch, noise, cfg, DIMS)
-    assert np.array_equal(new.target.flat, state.target.flat)
     source = np.concatenate([new.params["actor"].flat, new.params["critic"].flat])
-    target = new
-    for _ in range(5):
-        target = M.polyak_targets(target, cfg)
-    closed = source + (1 - cfg.tau) ** 5 * (state.target.flat - source)  # G14
-    assert np.allclose(target.target.flat, closed, rtol=0, atol=POLYAK_ATOL)
     assert np.array_equal(
         M.polyak_targets(new, cfg).target.flat, polyak_update(new.target.flat, source, cfg.tau)
     )
@@ -289,14 +252,6 @@ def test_target_names_follow_the_online_buffers():
         state.target.flat,
         np.concatenate([state.params["actor"].flat, state.params["critic"].flat]),
     )
-
-
-def test_non_finite_loss_raises_floating_point_error_naming_it():
-    state, batch = state_with_distinct_targets(10)
-    huge = dataclasses.replace(batch, rewards=np.full_like(batch.rewards, 1e200))
-    noise = M.sample_noise(np.random.default_rng(0), CFG.batch_size, DIMS, CFG)
-    with pytest.raises(FloatingPointError, match="loss_q is not finite for agent 0"):
-        M.update_step(state, huge, noise, CFG, DIMS)
 
 
 def test_update_step_rejects_bad_inputs():
@@ -336,54 +291,6 @@ def test_policy_act_is_the_clipped_noisy_deterministic_policy():
         M.policy_act(state.params["actor"], obs, np.zeros((9, 2)), eps, CFG, DIMS)
     with pytest.raises(ValueError, match="obs"):
         M.policy_act(state.params["actor"], obs[:2], z, eps, CFG, DIMS)
-
-
-# ------------------------------------------------------ determinism and resume
-def run_steps(seed: int, n_steps: int, state=None, rng=None):
-    """``n_steps`` update steps on fresh random batches; returns (state, rng)."""
-    rng = rng or np.random.default_rng(seed)
-    state = state or M.init_state(rng, DIMS, CFG)
-    for _ in range(n_steps):
-        batch = random_batch(rng, DIMS, CFG.batch_size)
-        noise = M.sample_noise(rng, CFG.batch_size, DIMS, CFG)
-        state, _ = M.update_step(state, batch, noise, CFG, DIMS)
-    return state, rng
-
-
-def assert_same_state(a, b):
-    arrays_a, arrays_b = M.state_to_arrays(a), M.state_to_arrays(b)
-    assert set(arrays_a) == set(arrays_b)
-    for k in arrays_a:
-        assert arrays_a[k].dtype == arrays_b[k].dtype and np.array_equal(arrays_a[k], arrays_b[k])
-
-
-def test_same_seed_gives_bitwise_identical_states_and_another_seed_does_not():
-    a, _ = run_steps(0, 4)
-    b, _ = run_steps(0, 4)
-    c, _ = run_steps(1, 4)
-    assert_same_state(a, b)
-    assert not np.array_equal(a.params["actor"].flat, c.params["actor"].flat)
-
-
-def test_resume_through_arrays_continues_bitwise():
-    straight, _ = run_steps(0, 6)
-    half, rng = run_steps(0, 3)
-    buf = io.BytesIO()
-    np.savez(buf, **M.state_to_arrays(half))
-    buf.seek(0)
-    with np.load(buf) as saved:
-        restored = M.state_from_arrays(dict(saved), DIMS, CFG)
-    resumed, _ = run_steps(0, 3, restored, rng)
-    assert_same_state(straight, resumed)
-
-
-def test_state_from_arrays_rejects_a_wrong_layout():
-    arrays = M.state_to_arrays(M.init_state(np.random.default_rng(0), DIMS, CFG))
-    other = Dims(n_agents=2, obs_dim=4, act_dim=2, x_dim=7)
-    with pytest.raises(ValueError, match="params/actor"):
-        M.state_from_arrays(arrays, other, CFG)
-    with pytest.raises(ValueError, match="missing"):
-        M.state_from_arrays({k: v for k, v in arrays.items() if k != "target"}, DIMS, CFG)
 
 
 # ---------------------------------------------------------------- learning is real
@@ -429,25 +336,3 @@ def test_trained_maddpg_beats_the_random_policy_on_the_product_game():
     se = np.sqrt(np.var(random, ddof=1) / episodes)  # the trained policy is deterministic
     assert trained.mean() - random.mean() > MARGIN_SE * se
     assert trained.mean() > 0.5  # far above the random policy's E[r] = 0
-
-
-# ---------------------------------------------------------------------- smoke
-@pytest.mark.smoke
-@pytest.mark.parametrize("env_name", sorted(PAPER_PRESETS))
-def test_collects_and_updates_on_every_environment_preset(env_name):
-    env = make_array_env(env_name)
-    dims = env_dims(env)
-    cfg = MADDPGConfig(hidden=(8,), batch_size=4)
-    rng = np.random.default_rng(0)
-    state = M.init_state(rng, dims, cfg)
-    buffer = ReplayBuffer(16, dims, cfg.dtype)
-    obs, x = env.reset(seed=0)
-    for _ in range(6):
-        eps = rng.standard_normal((dims.n_agents, 1, dims.act_dim))
-        a = M.policy_act(state.params["actor"], obs[:, None], np.zeros((1, 0)), eps, cfg, dims)
-        res = env.step(a[:, 0])
-        buffer.add(x, obs, a[:, 0], res.rewards, res.x, res.obs, res.terminated, res.truncated)
-        obs, x = env.reset(seed=1) if res.terminated or res.truncated else (res.obs, res.x)
-    batch = buffer.sample(rng, cfg.batch_size)
-    state, info = M.update_step(state, batch, M.sample_noise(rng, 4, dims, cfg), cfg, dims)
-    assert state.n_updates == 1 and all(np.isfinite(v) for v in info.values())

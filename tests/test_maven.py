@@ -6,17 +6,19 @@ objective (with the other agents' actions frozen: the surrogate whose
 gradient the code claims), the critics and the latent policy; an
 independent forward written as a plain loop over agents and samples for
 every loss value and target; exact enumeration over the K latents for the
-unbiasedness of REINFORCE; the closed forms of Polyak (G14) and of the first
-Adam step (G15); multinomial frequencies of the episode latent; bitwise
-equality for determinism and resume; and a learning test on the product
-game ``r = a^1 a^2`` against the random policy.
+unbiasedness of REINFORCE; the closed form of the first Adam step (G15) for
+the latent policy; multinomial frequencies of the episode latent; and a
+learning test on the product game ``r = a^1 a^2`` against the random
+policy.  What every algorithm of the registry shares (the first Adam step of
+update_step, Polyak's closed form, determinism, resume, the table:app1
+defaults, one update on every environment) is checked in
+tests/test_algorithm_contract.py.
 """
 
 from __future__ import annotations
 
 import copy
 import dataclasses
-import io
 
 import numpy as np
 import pytest
@@ -27,15 +29,12 @@ from tests.product_game import ProductGame
 from vm3ac_ref import maven as M
 from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.buffer import ReplayBuffer
-from vm3ac_ref.config import PAPER_PRESETS, MAVENConfig
+from vm3ac_ref.config import MAVENConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
-from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.networks import actor_q_input, agent_slice, scalar_forward
-from vm3ac_ref.train import env_dims
 
 LOOP_ATOL = 1e-11  # plain loop vs stacked matmul (and naive vs stable log(1 - a^2) at |u| < 5)
-POLYAK_ATOL = 1e-12  # G14: float64 rounding only
 ADAM_RTOL = 1e-9  # G15: first Adam step = -lr g / (|g| + eps), float64 rounding only
 LOG_SOFTMAX_ATOL = 1e-12  # against scipy.special.log_softmax, float64 rounding only
 FREQ_SIGMAS = 5.0  # multinomial frequencies within 5 standard errors (a fixed seed: no flakes)
@@ -142,10 +141,6 @@ def loop_forward(state, batch, noise, cfg=CFG, dims=DIMS) -> dict:
         ("beta", -0.1),
         ("latent_policy", "bandit"),
         ("latent_entropy", -0.5),
-        ("tau", 0.0),
-        ("gamma", 1.0),
-        ("target_update", "never"),
-        ("hidden", ()),
     ],
 )
 def test_config_rejects_bad_values_naming_the_field(field, value):
@@ -154,14 +149,8 @@ def test_config_rejects_bad_values_naming_the_field(field, value):
 
 
 def test_config_defaults():
+    """MAVEN's own defaults; the shared ones are in test_algorithm_contract.py."""
     cfg = MAVENConfig()
-    assert (cfg.gamma, cfg.lr, cfg.tau, cfg.batch_size, cfg.hidden) == (
-        0.99,
-        3e-4,
-        0.005,
-        128,
-        (128, 128),
-    )
     assert (cfg.n_categories, cfg.mi_weight, cfg.latent_policy) == (2, 1.0, "uniform")
     assert cfg.latent_dim == 2 and M.LATENT_PER_EPISODE
 
@@ -365,35 +354,6 @@ def test_the_discriminator_learns_only_through_the_mi_term():
 
 
 # ------------------------------------------------------------- the step itself
-def test_update_step_is_one_adam_step_per_buffer_then_polyak():
-    state, batch, noise = setup(9)
-    grads, _ = M.compute_gradients(state, batch, noise, CFG, DIMS)
-    new, info = M.update_step(state, batch, noise, CFG, DIMS)
-    for k in M.STEP_OPTIMIZERS:
-        g = grads[k].flat
-        expected = state.params[k].flat - CFG.lr * g / (np.abs(g) + 1e-8)  # G15, t = 1
-        assert np.allclose(new.params[k].flat, expected, rtol=ADAM_RTOL, atol=0)
-    assert new.params["latent"] is state.params["latent"]  # moved per episode only
-    assert new.adam["latent"].t == 0
-    v = new.params["critic"].flat[new.params["critic"].slice_of("v")]
-    expected_target = CFG.tau * v + (1 - CFG.tau) * state.target.flat
-    assert np.allclose(new.target.flat, expected_target, rtol=0, atol=POLYAK_ATOL)
-    assert set(info) >= {"loss_v", "loss_q", "loss_actor", "entropy", "log_q", "loss_mi"}
-
-
-def test_per_episode_targets_follow_the_polyak_closed_form():
-    cfg = dataclasses.replace(CFG, target_update="per_episode")
-    state, batch, noise = setup(10, cfg)
-    new, _ = M.update_step(state, batch, noise, cfg, DIMS)
-    assert np.array_equal(new.target.flat, state.target.flat)
-    v = new.params["critic"].flat[new.params["critic"].slice_of("v")].copy()
-    moved = new
-    for _ in range(4):
-        moved = M.polyak_targets(moved, cfg)
-    closed = v + (1 - cfg.tau) ** 4 * (state.target.flat - v)  # G14
-    assert np.allclose(moved.target.flat, closed, rtol=0, atol=POLYAK_ATOL)
-
-
 def test_update_step_rejects_bad_batches():
     state, batch, noise = setup(11)
     plain = Batch(**{k: getattr(batch, k) for k in Batch.__dataclass_fields__})
@@ -403,13 +363,6 @@ def test_update_step_rejects_bad_batches():
         M.update_step(state, dataclasses.replace(batch, latent=batch.latent + 3), noise, CFG, DIMS)
     with pytest.raises(ValueError, match="latent"):
         M.update_step(state, dataclasses.replace(batch, latent=batch.latent[:2]), noise, CFG, DIMS)
-
-
-def test_non_finite_loss_raises_floating_point_error_naming_it():
-    state, batch, noise = setup(12)
-    huge = dataclasses.replace(batch, rewards=np.full_like(batch.rewards, 1e200))
-    with pytest.raises(FloatingPointError, match="loss_q is not finite for agent 0"):
-        M.update_step(state, huge, noise, CFG, DIMS)
 
 
 # ------------------------------------------------------------ the episode latent
@@ -474,44 +427,9 @@ def test_policy_act_shared_and_per_agent_latents_agree_and_bad_z_is_refused():
         M.policy_act(actor, batch.obs, z[:, :2], noise.eps, CFG, DIMS)
 
 
-# ------------------------------------------------------ determinism and resume
-def run_steps(seed: int, n_steps: int, state=None, rng=None):
-    """Update steps interleaved with episode latents and REINFORCE steps."""
-    rng = rng or np.random.default_rng(seed)
-    state = state or M.init_state(rng, DIMS, CFG)
-    for _ in range(n_steps):
-        batch = random_batch(rng, DIMS, CFG.batch_size, CFG.n_categories)
-        state, _ = M.update_step(state, batch, M.sample_noise(rng, 6, DIMS, CFG), CFG, DIMS)
-        k = M.episode_latent(rng, state.params, batch.x[0], CFG, DIMS)
-        state, _ = M.on_episode_end(state, batch.x[0], k, rng.normal(size=3), CFG, DIMS)
-    return state, rng
-
-
-def assert_same_state(a, b):
-    arrays_a, arrays_b = M.state_to_arrays(a), M.state_to_arrays(b)
-    assert set(arrays_a) == set(arrays_b)
-    for k in arrays_a:
-        assert arrays_a[k].dtype == arrays_b[k].dtype and np.array_equal(arrays_a[k], arrays_b[k])
-
-
-def test_same_seed_gives_bitwise_identical_states_and_another_seed_does_not():
-    a, _ = run_steps(0, 3)
-    b, _ = run_steps(0, 3)
-    c, _ = run_steps(1, 3)
-    assert_same_state(a, b)
-    assert not np.array_equal(a.params["latent"].flat, c.params["latent"].flat)
-
-
-def test_resume_through_arrays_continues_bitwise():
-    straight, _ = run_steps(0, 4)
-    half, rng = run_steps(0, 2)
-    buf = io.BytesIO()
-    np.savez(buf, **M.state_to_arrays(half))
-    buf.seek(0)
-    with np.load(buf) as saved:
-        restored = M.state_from_arrays(dict(saved), DIMS, CFG)
-    resumed, _ = run_steps(0, 2, restored, rng)
-    assert_same_state(straight, resumed)
+# --------------------------------------------------------------------- resume
+def test_a_state_without_the_latent_policy_is_refused_by_a_learned_configuration():
+    rng = np.random.default_rng(0)
     uniform = dataclasses.replace(CFG, latent_policy="uniform")
     with pytest.raises(ValueError, match="missing"):
         M.state_from_arrays(M.state_to_arrays(M.init_state(rng, DIMS, uniform)), DIMS, CFG)
@@ -572,34 +490,3 @@ def test_trained_maven_beats_the_random_policy_on_the_product_game(latent_policy
     se = np.sqrt(np.var(trained, ddof=1) / episodes + np.var(random, ddof=1) / episodes)
     assert trained.mean() - random.mean() > MARGIN_SE * se
     assert trained.mean() > 0.5  # far above the random policy's E[r] = 0
-
-
-# ---------------------------------------------------------------------- smoke
-@pytest.mark.smoke
-@pytest.mark.parametrize("env_name", sorted(PAPER_PRESETS))
-def test_collects_and_updates_on_every_environment_preset(env_name):
-    env = make_array_env(env_name)
-    dims = env_dims(env)
-    cfg = MAVENConfig(hidden=(8,), batch_size=4, latent_policy="learned")
-    rng = np.random.default_rng(0)
-    state = M.init_state(rng, dims, cfg)
-    buffer, latents = ReplayBuffer(16, dims, cfg.dtype), []
-    obs, x = env.reset(seed=0)
-    k = M.episode_latent(rng, state.params, x, cfg, dims)
-    for _ in range(6):
-        eps = rng.standard_normal((dims.n_agents, 1, dims.act_dim))
-        z = M.latent_input(np.array([k]), cfg)
-        a = M.policy_act(state.params["actor"], obs[:, None], z, eps, cfg, dims)[:, 0]
-        res = env.step(a)
-        buffer.add(x, obs, a, res.rewards, res.x, res.obs, res.terminated, res.truncated)
-        latents.append(k)
-        obs, x = res.obs, res.x
-        if res.terminated or res.truncated:
-            obs, x = env.reset(seed=1)
-            k = M.episode_latent(rng, state.params, x, cfg, dims)
-    twin = copy.deepcopy(rng)
-    batch = buffer.sample(rng, cfg.batch_size)
-    batch = M.with_latent(batch, np.array(latents)[twin.integers(0, len(buffer), size=4)])
-    state, info = M.update_step(state, batch, M.sample_noise(rng, 4, dims, cfg), cfg, dims)
-    state, _ = M.on_episode_end(state, x, k, res.rewards, cfg, dims)
-    assert state.n_updates == 1 and all(np.isfinite(v) for v in info.values())

@@ -11,14 +11,17 @@
     vm3ac plot runs/* --out curves.png [--title T]
     vm3ac golden export | compare ...   (vm3ac_ref.golden)
 
-``--algo`` is one of ``config.ALGOS``: VM3-AC and its reductions
+``--algo`` is one of ``algorithms.ALGOS``: VM3-AC and its reductions
 (``vm3ac``, ``ma-sac``, ``ma-ac``, ``i-sac``, ``vm3ac-z0``), ``maddpg`` and
 ``maven``.  ``--set`` takes any field of that algorithm's configuration
 class (VM3ACConfig, MADDPGConfig or MAVENConfig) or of TrainConfig
 (``algo.``/``train.`` prefixes optional), repeatable and with several pairs
 per flag: ``--set hidden=16,16 batch_size=32 --set warmup_steps=50``; a
 field the algorithm does not have (``z_dim`` for MADDPG) is an error
-(D-141).  Configuration errors exit with status 2 before any work; a training run stopped by a
+(D-141), and so is a field given both by ``--set`` and by its flag
+(``--env``, ``--algo``, ``--steps``, ``--seed``).  ``vm3ac train`` computes in
+float32 unless ``--set dtype=float64`` (D-175).
+Configuration errors exit with status 2 before any work; a training run stopped by a
 non-finite value exits with status 1.  ``evaluate`` prints one JSON object
 per execution mode on stdout; its ``return`` field says what a return is:
 the sum over the episode's steps of the mean reward over agents (D-92).
