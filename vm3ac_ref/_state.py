@@ -6,8 +6,8 @@ parameter buffers, one Adam state per optimizer, the target buffer and a step
 count.  What does not depend on the algorithm lives here once (D-151): the
 initial state, gradient flattening and the non-finite checks of D-74, the
 Adam steps of D-04, the Polyak update of a target, the checkpoint arrays
-(keys ``params/<buf>``, ``target``, ``adam/<buf>/{m,v,t}``, ``n_updates``)
-and the field checks of the baselines' configurations.
+(keys ``params/<buf>``, ``target``, ``adam/<buf>/{m,v,t}``, ``n_updates``).
+The configurations' field checks are :func:`vm3ac_ref.config.check_fields`.
 """
 
 from __future__ import annotations
@@ -19,9 +19,6 @@ import numpy as np
 
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_step, polyak_update
-
-# Allowed values of the string fields shared by the baselines' configurations.
-CHOICES = {"target_update": ("per_step", "per_episode"), "dtype": ("float64", "float32")}
 
 
 @dataclass(frozen=True)
@@ -46,34 +43,7 @@ class TrainState:
     n_updates: int
 
 
-# ------------------------------------------------------------ configuration
-def check_config_fields(obj, choices: Mapping, positive=(), non_negative=()) -> None:
-    """Raise ValueError naming the first field of ``obj`` outside its allowed values or range."""
-    owner = type(obj).__name__
-    for name, allowed in choices.items():
-        if getattr(obj, name) not in allowed:
-            raise ValueError(
-                f"{owner}.{name}: expected one of {allowed}, got {getattr(obj, name)!r}"
-            )
-    for name in positive:
-        if not getattr(obj, name) > 0:
-            raise ValueError(f"{owner}.{name}: expected > 0, got {getattr(obj, name)!r}")
-    for name in non_negative:
-        if not getattr(obj, name) >= 0:
-            raise ValueError(f"{owner}.{name}: expected >= 0, got {getattr(obj, name)!r}")
-
-
-def check_discount_fields(obj) -> None:
-    """ValueError unless ``gamma`` in [0, 1), ``tau`` in (0, 1] and ``hidden`` positive widths."""
-    owner = type(obj).__name__
-    if not 0.0 <= obj.gamma < 1.0:
-        raise ValueError(f"{owner}.gamma: expected in [0, 1), got {obj.gamma}")
-    if not 0.0 < obj.tau <= 1.0:
-        raise ValueError(f"{owner}.tau: expected in (0, 1], got {obj.tau}")
-    if not obj.hidden or any(h < 1 for h in obj.hidden):
-        raise ValueError(f"{owner}.hidden: expected positive widths, got {obj.hidden}")
-
-
+# ------------------------------------------------------------ noise request
 def check_noise_request(rng: np.random.Generator, batch_size: int) -> int:
     """``sample_noise``'s argument checks: a Generator and ``batch_size >= 1``; returns B."""
     if not isinstance(rng, np.random.Generator):
