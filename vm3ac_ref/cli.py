@@ -10,6 +10,11 @@
                           [--eval-action sample|mean] [--eval-seed K]
     vm3ac plot runs/* --out curves.png [--title T]
     vm3ac golden export | compare ...   (vm3ac_ref.golden)
+    vm3ac sweep SPEC.toml [--jobs K] [--backend local|ray] [--dry-run]   (vm3ac_ref.sweep)
+    vm3ac report RUN_DIRS_OR_SWEEPS... --out DIR [--action configured|mean|sample]
+                 [--baselines FILE]   (vm3ac_ref.report)
+    vm3ac baseline --env ENV [--policy random zero script] [--episodes M] [--seed S]
+                   (vm3ac_ref.scripted)
 
 ``--algo`` is one of ``algorithms.ALGOS``: VM3-AC and its reductions
 (``vm3ac``, ``ma-sac``, ``ma-ac``, ``i-sac``, ``vm3ac-z0``), ``maddpg`` and
@@ -39,6 +44,12 @@ import sys
 from vm3ac_ref.algorithms import ALGOS, resolve_config
 from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES, RETURN_UNIT
 from vm3ac_ref.golden import add_golden_subparser, cmd_golden
+from vm3ac_ref.report import add_subparser as add_report_subparser
+from vm3ac_ref.report import cmd_report
+from vm3ac_ref.scripted import add_subparser as add_baseline_subparser
+from vm3ac_ref.scripted import cmd_baseline
+from vm3ac_ref.sweep import add_subparser as add_sweep_subparser
+from vm3ac_ref.sweep import cmd_sweep
 
 EXIT_CONFIG = 2
 EXIT_STOPPED = 1
@@ -124,6 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, help="PNG file to write")
     g.add_argument("--title")
     add_golden_subparser(sub)
+    add_sweep_subparser(sub)
+    add_report_subparser(sub)
+    add_baseline_subparser(sub)
     return p
 
 
@@ -197,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded by golden traces
     commands = {"train": cmd_train, "evaluate": cmd_evaluate, "plot": cmd_plot}
     commands["golden"] = cmd_golden
+    commands["sweep"] = cmd_sweep
+    commands["report"] = cmd_report
+    commands["baseline"] = cmd_baseline
     try:
         return commands[args.command](args)
     except ValueError as e:

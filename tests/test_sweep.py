@@ -1,0 +1,334 @@
+"""vm3ac_ref.sweep: expanding a spec, planning runs, and the local backend end to end.
+
+The end-to-end tests train tiny networks on cn3 for a few hundred steps (a
+few seconds per run, mostly the child's start-up).  They check what a sweep
+promises: every run completes and is exactly ``vm3ac train``'s, complete runs
+are skipped, a sweep killed with SIGKILL and started again resumes and ends
+bitwise where an uninterrupted sweep ends, a failed run is reported and does
+not stop the others, and ``--dry-run`` only lists.
+"""
+
+import fcntl
+import io
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from vm3ac_ref import cli, sweep
+from vm3ac_ref.io import read_csv, read_json, write_csv, write_json
+
+TINY_SET = """
+[set]
+hidden = [16, 16]
+batch_size = 32
+buffer_size = 1000
+warmup_steps = 50
+eval_every = 100
+eval_episodes = 2
+checkpoint_every = 100
+"""
+# Seconds to wait for a killed sweep's runs to die (they get SIGKILL at once).
+KILL_WAIT = 20.0
+# Seconds to wait for a killable mid-run state (a checkpoint of an unfinished run).
+START_WAIT = 120.0
+
+
+def write_spec(directory: Path, body: str, name: str = "spec.toml") -> Path:
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / name
+    path.write_text(body + TINY_SET)
+    return path
+
+
+def spec_body(root="runs", steps=200, algos=("vm3ac", "ma-sac"), seeds=2, extra=""):
+    algo_list = ", ".join(f'"{a}"' for a in algos)
+    return (
+        f'root = "{root}"\ntotal_steps = {steps}\nseeds = {seeds}\nenvs = ["cn3"]\n'
+        f"algos = [{algo_list}]\n{extra}"
+    )
+
+
+def evals_without_time(run_dir: Path) -> list[list[str]]:
+    """evals.csv as text cells, the wall_time column left out (bitwise comparison)."""
+    lines = (run_dir / "evals.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    keep = [i for i, h in enumerate(header) if h != "wall_time"]
+    return [[row.split(",")[i] for i in keep] for row in lines]
+
+
+def run_cli(*argv, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "vm3ac_ref", *argv],
+        capture_output=True, text=True, cwd=cwd, check=False,
+    )  # fmt: skip
+
+
+# ------------------------------------------------------------------ expansion
+def test_cli_value_reads_back_through_the_config_parser():
+    assert sweep.cli_value([64, 64]) == "64,64" and sweep.cli_value(True) == "True"
+    assert sweep.cli_value(0.05) == "0.05" and sweep.cli_value(3) == "3"
+    cfg = sweep._resolve_config("cn3", "vm3ac", {"hidden": sweep.cli_value([64, 32])})
+    assert cfg.algo.hidden == (64, 32)
+    with pytest.raises(ValueError, match="expected a number"):
+        sweep.cli_value({"a": 1})
+
+
+def test_expand_names_every_combination_in_spec_order(tmp_path):
+    body = spec_body(seeds=2) + '[grid]\nbeta = [0.0, 0.05]\n"env.max_cycles" = [25]\n'
+    s = sweep.load_spec(write_spec(tmp_path, body))
+    names = [r.name for r in s.runs]
+    assert names == [
+        f"cn3-max_cycles=25/{a}-beta={b}/s{seed}"
+        for a in ("vm3ac", "ma-sac")
+        for b in ("0.0", "0.05")
+        for seed in (0, 1)
+    ]
+    run = s.runs[0]
+    assert run.out == tmp_path / "runs" / names[0]
+    assert run.config["algo"]["beta"] == 0.0 and run.config["algo"]["hidden"] == [16, 16]
+    assert run.config["train"]["env_kwargs"] == {"max_cycles": 25}
+    argv = run.train_argv()
+    assert argv[argv.index("--env-set") + 1 :] == ["max_cycles=25"]
+    assert "beta=0.0" in argv and "hidden=16,16" in argv
+
+
+def test_expand_runs_one_configuration_once_under_its_first_name(tmp_path):
+    # Fig. 4's shape: VM3-AC at the preset beta (0.1 for cn3) and a beta axis containing it.
+    body = (
+        'root = "r"\ntotal_steps = 200\nseeds = [3]\n'
+        '[[group]]\nenvs = ["cn3"]\nalgos = ["vm3ac", "vm3ac-z0"]\n'
+        '[[group]]\nenvs = ["cn3"]\nalgos = ["vm3ac"]\ngrid = { beta = [0.0, 0.1] }\n'
+    )
+    s = sweep.load_spec(write_spec(tmp_path, body))
+    assert [r.name for r in s.runs] == [
+        "cn3/vm3ac/s3", "cn3/vm3ac-z0/s3", "cn3/vm3ac-beta=0.0/s3"
+    ]  # fmt: skip
+    assert s.duplicates == (("cn3/vm3ac-beta=0.1/s3", "cn3/vm3ac/s3"),)
+
+
+@pytest.mark.parametrize(
+    ("body", "message"),
+    [
+        (spec_body() + "colour = 1\n", "unknown key"),
+        (spec_body(steps=150), "not a multiple of eval_every"),
+        (spec_body(seeds=0), "seeds = 0"),
+        (spec_body() + "[grid]\nseed = [1]\n", "set by the spec's own keys"),
+        (spec_body() + "[grid]\nno_such_field = [1]\n", "unknown field"),
+        ('total_steps = 100\nseeds = 1\nenvs = ["cn3"]\nalgos = ["vm3ac"]\n', "'root'"),
+        ('root = "r"\nseeds = 1\nenvs = ["cn3"]\nalgos = ["vm3ac"]\n', "'total_steps'"),
+        ('root = "r"\ntotal_steps = 100\nseeds = 1\n[[group]]\nenvs = ["cn3"]\n', "'algos'"),
+    ],
+)
+def test_expand_refuses_a_bad_spec_before_any_work(tmp_path, body, message):
+    with pytest.raises(ValueError, match=message):
+        sweep.load_spec(write_spec(tmp_path, body))
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "r").exists()
+
+
+def test_two_configurations_under_one_name_are_an_error(tmp_path):
+    body = (
+        'root = "r"\ntotal_steps = 200\nseeds = 1\nenvs = ["cn3"]\nalgos = ["vm3ac"]\n'
+        "[[group]]\nset = { lr = 0.001 }\n[[group]]\nset = { lr = 0.002 }\n"
+    )
+    with pytest.raises(ValueError, match="both named cn3/vm3ac/s0"):
+        sweep.load_spec(write_spec(tmp_path, body))
+
+
+def test_select_keeps_the_runs_matching_a_glob(tmp_path):
+    s = sweep.load_spec(write_spec(tmp_path, spec_body()))
+    assert [r.name for r in sweep.select(s.runs, ["*/ma-sac/*"])] == [
+        "cn3/ma-sac/s0", "cn3/ma-sac/s1"
+    ]  # fmt: skip
+
+
+# ------------------------------------------------------------------- planning
+def fake_run(run: sweep.RunSpec, last_step: int, config=None, checkpoint=False) -> None:
+    """A run directory by hand: config.json (the spec's unless given), evals up to last_step."""
+    run.out.mkdir(parents=True)
+    write_json(run.out / "config.json", config or run.config)
+    rows = [[s, 0.0, -1.0, 0.0] for s in range(0, last_step + 1, 100)]
+    write_csv(run.out / "evals.csv", ["step", "wall_time", "return_mean", "return_std"], rows)
+    if checkpoint:
+        from vm3ac_ref.io import json_array, write_npz
+
+        meta = {"step": last_step + 7, "config": config or run.config}
+        write_npz(run.out / "checkpoint.npz", {"meta": json_array(meta)})
+
+
+def test_plan_reads_each_state_of_a_run_directory(tmp_path):
+    runs = sweep.load_spec(write_spec(tmp_path, spec_body(seeds=5))).runs
+    fake_run(runs[0], 200)
+    fake_run(runs[1], 100, checkpoint=True)
+    fake_run(runs[2], 100)
+    other = {**runs[3].config, "algo": {**runs[3].config["algo"], "beta": 0.5}}
+    fake_run(runs[3], 200, config=other)
+    plans = [sweep.plan_run(r) for r in runs[:5]]
+    assert [p.action for p in plans] == ["complete", "resume", "restart", "conflict", "start"]
+    assert plans[1].steps_done == 107 and plans[1].steps_to_do == 200 - 107
+    assert "algo.beta (run 0.5, spec 0.1)" in plans[3].detail
+    longer = {**runs[0].config, "train": {**runs[0].config["train"], "total_steps": 999}}
+    write_json(runs[0].out / "config.json", longer)
+    assert sweep.plan_run(runs[0]).action == "complete"  # only total_steps differs
+
+
+# ----------------------------------------------------------------- end to end
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A 4-run sweep run to completion once through the CLI: (spec, its runs, the output)."""
+    d = tmp_path_factory.mktemp("sweep")
+    spec = write_spec(d, spec_body())
+    res = run_cli("sweep", str(spec), "--jobs", "2")
+    return spec, sweep.load_spec(spec).runs, res
+
+
+def test_sweep_completes_every_run_and_reports_each(finished):
+    _, runs, res = finished
+    assert res.returncode == 0, res.stderr + res.stdout
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("[")]
+    assert len(lines) == 4 and all("done (started, 200 steps)" in ln for ln in lines)
+    assert lines[-1].startswith("[4/4]") and "ETA 0:00:00" in lines[-1]
+    for run in runs:
+        header, values = read_csv(run.out / "evals.csv")
+        assert values[:, header.index("step")].tolist() == [0, 100, 200]
+        saved = read_json(run.out / "config.json")
+        assert {k: saved[k] for k in ("algo", "train")} == run.config
+
+
+def test_sweep_runs_are_exactly_what_vm3ac_train_produces(finished, tmp_path):
+    _, runs, _ = finished
+    run = runs[1]
+    argv = run.train_argv()
+    argv[argv.index("--out") + 1] = str(tmp_path / "direct")
+    assert cli.main(argv) == 0
+    assert evals_without_time(tmp_path / "direct") == evals_without_time(run.out)
+
+
+def test_sweep_skips_complete_runs(finished):
+    spec, runs, _ = finished
+    before = [(r.out / "evals.csv").stat().st_mtime_ns for r in runs]
+    res = run_cli("sweep", str(spec))
+    assert res.returncode == 0 and "4 complete" in res.stdout
+    assert not [ln for ln in res.stdout.splitlines() if ln.startswith("[")]
+    assert [(r.out / "evals.csv").stat().st_mtime_ns for r in runs] == before
+
+
+def test_dry_run_lists_every_run_and_touches_nothing(finished, tmp_path):
+    spec = write_spec(tmp_path, spec_body(root="fresh"))
+    res = run_cli("sweep", str(spec), "--dry-run")
+    assert res.returncode == 0
+    for name in ("cn3/vm3ac/s0", "cn3/vm3ac/s1", "cn3/ma-sac/s0", "cn3/ma-sac/s1"):
+        assert f"start    {name}" in res.stdout
+    assert not (tmp_path / "fresh").exists()
+    res = run_cli("sweep", str(finished[0]), "--dry-run")
+    assert res.stdout.count("complete cn3/") == 4
+
+
+def _lock_is_free(path: Path) -> bool:
+    with open(path, "a") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+        return True
+
+
+def _checkpoint_below(run: sweep.RunSpec) -> bool:
+    ckpt = run.out / "checkpoint.npz"
+    try:
+        return ckpt.is_file() and 0 < sweep.checkpoint_meta(run.out)["step"] < run.total_steps
+    except (OSError, ValueError, KeyError):  # being written
+        return False
+
+
+def test_a_sweep_killed_mid_run_resumes_and_ends_as_if_never_stopped(tmp_path):
+    body = spec_body(steps=300, algos=("vm3ac",), seeds=2)
+    whole = write_spec(tmp_path / "whole", body)
+    cut = write_spec(tmp_path / "cut", body)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "vm3ac_ref", "sweep", str(cut), "--jobs", "2"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    runs = sweep.load_spec(cut).runs
+    deadline = time.monotonic() + START_WAIT
+    while not any(_checkpoint_below(r) for r in runs):
+        assert proc.poll() is None and time.monotonic() < deadline, "no mid-run checkpoint"
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + KILL_WAIT
+    while not all(_lock_is_free(r.aside / sweep.LOCK) for r in runs if r.aside.is_dir()):
+        assert time.monotonic() < deadline, "a run outlived its killed sweep"
+        time.sleep(0.05)
+    plans = [sweep.plan_run(r) for r in runs]
+    assert "resume" in [p.action for p in plans]
+    res = run_cli("sweep", str(cut), "--jobs", "2")
+    assert res.returncode == 0, res.stdout
+    assert "done (resumed" in res.stdout
+    assert run_cli("sweep", str(whole), "--jobs", "2").returncode == 0
+    for a, b in zip(runs, sweep.load_spec(whole).runs, strict=True):
+        assert evals_without_time(a.out) == evals_without_time(b.out)
+
+
+def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
+    # navigation's constructor has no argument "colour": that run fails when it builds cn3.
+    body = (
+        'root = "r"\ntotal_steps = 100\nseeds = 1\nalgos = ["ma-sac"]\n'
+        '[[group]]\nenvs = ["cn3"]\n'
+        '[[group]]\nenvs = ["pp3"]\ngrid = { "env.colour" = ["red"] }\n'
+    )
+    spec = write_spec(tmp_path, body)
+    res = run_cli("sweep", str(spec), "--jobs", "2")
+    assert res.returncode == 1
+    failed = [ln for ln in res.stdout.splitlines() if "FAILED" in ln]
+    assert len(failed) == 1 and "pp3-colour=red/ma-sac/s0" in failed[0]
+    assert "colour" in failed[0] and "exit status" in failed[0]
+    assert "done (started, 100 steps)" in res.stdout
+    header, values = read_csv(tmp_path / "r/cn3/ma-sac/s0/evals.csv")
+    assert values[-1, header.index("step")] == 100
+
+
+def test_a_conflicting_run_is_left_untouched_and_fails_the_sweep(tmp_path):
+    spec = write_spec(tmp_path, spec_body(algos=("ma-sac",), seeds=1))
+    run = sweep.load_spec(spec).runs[0]
+    other = {**run.config, "algo": {**run.config["algo"], "lr": 0.5}}
+    fake_run(run, 100, config=other)
+    before = (run.out / "config.json").read_bytes()
+    out = sweep.run_sweep(spec, jobs=1, stream=io.StringIO())
+    assert out == 1 and (run.out / "config.json").read_bytes() == before
+
+
+# -------------------------------------------------------------------- imports
+def test_importing_the_sweep_and_the_cli_does_not_import_ray():
+    code = "import sys, vm3ac_ref.sweep, vm3ac_ref.cli; print('ray' in sys.modules)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "False"
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    spec = write_spec(tmp_path, spec_body(algos=("ma-sac",), seeds=1))
+    with pytest.raises(ValueError, match=r"pip install .*\[ray\]"):
+        sweep.run_sweep(spec, backend="ray", stream=io.StringIO())
+
+
+def test_progress_eta_is_seconds_per_step_times_steps_left_over_workers():
+    runs = [
+        sweep.RunSpec(f"r{i}", Path("x"), Path("y"), "cn3", "vm3ac", i, 100, (), (), {})
+        for i in range(3)
+    ]
+    plans = [sweep.Plan(r, "start") for r in runs]
+    stream = io.StringIO()
+    p = sweep.Progress(plans, workers=2, stream=stream)
+    p.finished(sweep.Outcome("r0", "start", True, 40.0))
+    p.finished(sweep.Outcome("r1", "start", False, 1.0, "boom"))
+    lines = stream.getvalue().splitlines()
+    # 40 s for 100 steps; 200 steps left on 2 workers: 200 * 0.4 / 2 = 40 s.
+    assert "ETA 0:00:40" in lines[0] and lines[0].startswith("[1/3] r0: done")
+    assert "FAILED: boom" in lines[1] and "1 failed" in lines[1]
+    assert "ETA 0:00:20" in lines[1]  # the failed run's steps are no longer to do

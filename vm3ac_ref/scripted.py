@@ -1,0 +1,309 @@
+"""Scripted reference policies: what a return means in each environment of the paper.
+
+``vm3ac baseline --env ENV --policy random zero script --episodes M --seed S``
+prints one JSON line per policy with the mean return over M episodes, in the
+unit of every evaluation (the sum over an episode's steps of the mean reward
+over agents, D-92), from the evaluation starts of a training run with root
+seed ``S`` and ``eval_seed`` E (:func:`evaluation_starts`): with M equal to
+that run's ``eval_episodes`` they are exactly the episodes its evaluations
+play.  Engineering decision D-187.
+
+The policies, every one a map from the observations ``o (N, O)`` to actions
+``a (N, A)`` in [-1, 1]:
+
+- ``random``: every entry uniform on [-1, 1], i.i.d. (the warm-up policy, D-64);
+- ``zero``: ``a = 0`` (no force, no torque);
+- ``script``, one hand-written controller per environment family:
+
+  * cooperative navigation: at the episode start the landmarks are assigned
+    to the agents by the minimum-total-distance matching (Hungarian
+    algorithm, ``scipy.optimize.linear_sum_assignment`` on the initial
+    state); then agent i steers to its landmark with the proportional-
+    derivative force ``K_P (q_l - p_i) - K_D v_i`` plus a repulsion
+    ``K_REPEL (SAFE_DISTANCE - d_ij) (p_i - p_j) / d_ij`` from every agent j
+    closer than ``SAFE_DISTANCE`` (a collision costs 10 per step, an occupied
+    landmark set pays 1), clipped to [-1, 1], all read from its own observation;
+  * predator-prey: with ``capture_needed = 1`` each predator chases the
+    nearest present prey; with more, every predator chases the present prey
+    nearest to the predators' centroid (so that C of them meet there), with
+    the same PD force;
+  * multi-walker: no gait; each walker holds a fixed standing posture with a
+    PD torque on its four joints (hips at 0, knees at ``KNEE_HOLD``),
+    ``u = clip(K_JOINT (target - angle) - K_JOINT_D speed, -1, 1)``, so the
+    return measures standing still with the package, not walking.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vm3ac_ref.seeding import ENV_SEED_HIGH, child_seed, evaluation_seeds
+
+if TYPE_CHECKING:  # imported when a script is made: the CLI starts without the environments
+    from vm3ac_ref.envs.multiwalker import MultiwalkerEnv
+    from vm3ac_ref.envs.navigation import NavigationEnv
+    from vm3ac_ref.envs.predator_prey import PredatorPreyEnv
+
+POLICIES = ("random", "zero", "script")
+# PD gains of the particle scripts (force per unit distance / per unit velocity), and the
+# navigation script's repulsion: agents closer than SAFE_DISTANCE (centres; they collide
+# below 2 * 0.15) push apart with K_REPEL per unit of the shortfall.  Chosen on a coarse grid
+# over 40 episodes of the evaluation starts of root seed 1 (not those of the seeds the tests
+# and the replication report): mean return +10.9 there, against +6.0 without repulsion.
+K_P, K_D = 3.0, 1.0
+SAFE_DISTANCE, K_REPEL = 0.34, 20.0
+# Multi-walker posture hold: knee angle (rad) and PD gains (torque per rad, per rad/s).
+KNEE_HOLD = 0.5
+K_JOINT, K_JOINT_D = 2.0, 0.2
+# Multi-walker observation entries (pettingzoo's multiwalker_base: hull angle, angular
+# velocity, vx, vy, then per leg: hip angle, hip speed, knee angle, knee speed, contact).
+MW_JOINT_ANGLES = np.array([4, 6, 9, 11])  # hip1, knee1, hip2, knee2
+MW_JOINT_SPEEDS = MW_JOINT_ANGLES + 1
+
+
+def evaluation_starts(seed: int, eval_seed: int, episodes: int, n_agents: int) -> np.ndarray:
+    """The reset seeds ``(M,)`` of the evaluations of a run with root seed ``seed`` (D-173).
+
+    The same as :func:`vm3ac_ref.train.evaluate_actor` draws: key ``eval_seed``
+    of the run's evaluation stream, then ``M`` draws in [0, 2^31 - 1).
+    """
+    seeds = evaluation_seeds(seed, eval_seed, n_agents)
+    return np.random.default_rng(seeds.env).integers(0, ENV_SEED_HIGH, size=int(episodes))
+
+
+def pd_force(to_target: np.ndarray, vel: np.ndarray) -> np.ndarray:
+    """``clip(K_P * to_target - K_D * vel, -1, 1)``: ``(N, 2), (N, 2) -> (N, 2)``."""
+    return np.clip(K_P * to_target - K_D * vel, -1.0, 1.0)
+
+
+class ZeroPolicy:
+    """``a = 0`` for every agent."""
+
+    def __init__(self, n_agents: int, act_dim: int):
+        self.shape = (n_agents, act_dim)
+
+    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
+        """Nothing to remember."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``(N, A)`` zeros."""
+        return np.zeros(self.shape)
+
+
+class RandomPolicy(ZeroPolicy):
+    """Every action entry uniform on [-1, 1] from ``rng``."""
+
+    def __init__(self, n_agents: int, act_dim: int, rng: np.random.Generator):
+        super().__init__(n_agents, act_dim)
+        self.rng = rng
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``(N, A)`` uniform draws."""
+        return self.rng.uniform(-1.0, 1.0, size=self.shape)
+
+
+class NavigationScript:
+    """Landmark assignment (Hungarian, on the initial state) and a PD force to it.
+
+    Observation of agent i (D-46): ``[v_i, p_i, (q_l - p_i)_l, (p_j - p_i)_{j != i}]``;
+    state ``[p (N*2), v (N*2), q (L*2)]`` (D-47).
+    """
+
+    def __init__(self, env: NavigationEnv):
+        self.n, self.n_landmarks = len(env.possible_agents), env.n_landmarks
+        self.target = np.zeros(self.n, dtype=np.int64)  # (N,)
+
+    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
+        """Assign landmarks by the minimum total distance from the initial state ``x``."""
+        from scipy.optimize import linear_sum_assignment
+
+        n, k = self.n, self.n_landmarks
+        p = x[: 2 * n].reshape(n, 2)  # (N, 2)
+        q = x[4 * n : 4 * n + 2 * k].reshape(k, 2)  # (L, 2)
+        cost = np.linalg.norm(p[:, None, :] - q[None, :, :], axis=-1)  # (N, L)
+        rows, cols = linear_sum_assignment(cost)
+        self.target = np.full(n, -1, dtype=np.int64)  # (N,), -1: no landmark (N > L)
+        self.target[rows] = cols
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """PD force towards the assigned landmark and away from near agents (own observation)."""
+        n, k = self.n, self.n_landmarks
+        vel = obs[:, 0:2]  # (N, 2)
+        to_landmarks = obs[:, 4 : 4 + 2 * k].reshape(n, k, 2)  # (N, L, 2)
+        to_target = to_landmarks[np.arange(n), np.maximum(self.target, 0)]  # (N, 2)
+        to_target = np.where(self.target[:, None] >= 0, to_target, 0.0)  # (N, 2)
+        to_others = obs[:, 4 + 2 * k :].reshape(n, n - 1, 2)  # (N, N-1, 2)  p_j - p_i
+        d = np.linalg.norm(to_others, axis=-1, keepdims=True)  # (N, N-1, 1)
+        away = -to_others / np.maximum(d, np.finfo(float).tiny) * (SAFE_DISTANCE - d)
+        repel = np.where(d < SAFE_DISTANCE, away, 0.0).sum(axis=1)  # (N, 2)
+        return np.clip(K_P * to_target - K_D * vel + K_REPEL * repel, -1.0, 1.0)  # (N, 2)
+
+
+class PredatorPreyScript:
+    """Chase the nearest present prey (C = 1) or the one nearest the team's centroid (C > 1).
+
+    Observation of predator i (D-51): ``[v_i, (p_j - p_i)_{j != i}, (y_m - p_i)_m, present_m]``.
+    """
+
+    def __init__(self, env: PredatorPreyEnv):
+        self.n, self.m = len(env.possible_agents), env.preys.shape[0]
+        self.needed, self.has_vel = env.capture_needed, env.observe_velocity
+
+    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
+        """Nothing to remember: the target is chosen anew at every step."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """PD force towards the chosen prey, from each predator's own observation."""
+        n, m, v = self.n, self.m, 2 * self.has_vel
+        vel = obs[:, 0:2] if self.has_vel else np.zeros((n, 2))  # (N, 2)
+        others = obs[:, v : v + 2 * (n - 1)].reshape(n, n - 1, 2)  # (N, N-1, 2)  p_j - p_i
+        to_preys = obs[:, v + 2 * (n - 1) : v + 2 * (n - 1) + 2 * m].reshape(n, m, 2)
+        present = obs[:, -m:] > 0.5  # (N, M)
+        if self.needed == 1:
+            origin = np.zeros((n, 1, 2))  # (N, 1, 2) each predator itself
+        else:
+            origin = others.sum(axis=1, keepdims=True) / n  # (N, 1, 2) centroid - p_i
+        dist = np.linalg.norm(to_preys - origin, axis=-1)  # (N, M)
+        dist = np.where(present, dist, np.inf)  # (N, M)
+        target = np.argmin(dist, axis=1)  # (N,)
+        to_target = to_preys[np.arange(n), target]  # (N, 2)
+        return pd_force(to_target, vel)  # (N, 2)
+
+
+class MultiwalkerScript:
+    """Hold a standing posture: PD torques to hips 0 and knees ``KNEE_HOLD``."""
+
+    def __init__(self, env: MultiwalkerEnv):
+        self.target = np.array([0.0, KNEE_HOLD, 0.0, KNEE_HOLD])  # (4,) hip1, knee1, hip2, knee2
+
+    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
+        """Nothing to remember."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``(N, 4)`` joint torques."""
+        angle, speed = obs[:, MW_JOINT_ANGLES], obs[:, MW_JOINT_SPEEDS]  # (N, 4) each
+        return np.clip(K_JOINT * (self.target - angle) - K_JOINT_D * speed, -1.0, 1.0)
+
+
+def scripts() -> tuple:
+    """``(environment class, its script)`` pairs (imported here: the CLI starts without them)."""
+    from vm3ac_ref.envs.multiwalker import MultiwalkerEnv
+    from vm3ac_ref.envs.navigation import NavigationEnv
+    from vm3ac_ref.envs.predator_prey import PredatorPreyEnv
+
+    return (
+        (NavigationEnv, NavigationScript),
+        (PredatorPreyEnv, PredatorPreyScript),
+        (MultiwalkerEnv, MultiwalkerScript),
+    )
+
+
+def make_policy(name: str, env, rng: np.random.Generator):
+    """Policy ``name`` of ``POLICIES`` for the ArrayEnv ``env``."""
+    if name == "zero":
+        return ZeroPolicy(env.n_agents, env.act_dim)
+    if name == "random":
+        return RandomPolicy(env.n_agents, env.act_dim, rng)
+    if name != "script":
+        raise ValueError(f"policy: expected one of {POLICIES}, got {name!r}")
+    for kind, script in scripts():
+        if isinstance(env.env, kind):
+            return script(env.env)
+    raise ValueError(
+        f"policy 'script': no scripted controller for {type(env.env).__name__}; "
+        f"one exists for {[k.__name__ for k, _ in scripts()]}"
+    )
+
+
+def rollout(env, policy, seed: int) -> float:
+    """One episode from ``env.reset(seed)``: ``sum_t mean_i r^i_t`` (D-92)."""
+    obs, x = env.reset(seed=int(seed))
+    policy.reset(obs, x)
+    total, done = 0.0, False
+    while not done:
+        res = env.step(policy.act(obs))
+        total += float(np.mean(res.rewards))  # D-92
+        obs, done = res.obs, bool(res.terminated or res.truncated)
+    return total
+
+
+@dataclass(frozen=True)
+class BaselineResult:
+    """The returns ``(M,)`` of a scripted policy over the evaluation starts."""
+
+    env: str
+    env_kwargs: dict
+    policy: str
+    seed: int
+    eval_seed: int
+    returns: np.ndarray
+
+    def record(self) -> dict:
+        """The JSON line of ``vm3ac baseline`` (read by ``vm3ac report --baselines``)."""
+        from vm3ac_ref.evaluate import RETURN_UNIT
+
+        r = self.returns
+        return {
+            "env": self.env, "env_kwargs": self.env_kwargs, "policy": self.policy,
+            "seed": self.seed, "eval_seed": self.eval_seed, "episodes": int(r.size),
+            "return_mean": float(r.mean()), "return_std": float(r.std()), "return": RETURN_UNIT,
+        }  # fmt: skip
+
+
+def baseline(
+    env_name: str,
+    policy: str,
+    episodes: int,
+    seed: int = 0,
+    eval_seed: int = 0,
+    env_kwargs: dict | None = None,
+) -> BaselineResult:
+    """Returns of ``policy`` over the ``episodes`` evaluation starts of root seed ``seed``.
+
+    The random policy draws from a child of the evaluation's environment
+    seed (so its actions, like the starts, are fixed by ``seed`` and ``eval_seed``).
+    """
+    if int(episodes) < 1:
+        raise ValueError(f"episodes: expected >= 1, got {episodes}")
+    from vm3ac_ref.envs.registry import make_array_env
+
+    env_kwargs = dict(env_kwargs or {})
+    env = make_array_env(env_name, **env_kwargs)
+    try:
+        starts = evaluation_starts(seed, eval_seed, episodes, env.n_agents)  # (M,)
+        phase = evaluation_seeds(seed, eval_seed, env.n_agents)
+        pi = make_policy(policy, env, np.random.default_rng(child_seed(phase.env, 0)))
+        returns = np.array([rollout(env, pi, s) for s in starts])  # (M,)
+    finally:
+        env.close()
+    return BaselineResult(env_name, env_kwargs, policy, int(seed), int(eval_seed), returns)
+
+
+# ------------------------------------------------------------------ the CLI
+def add_subparser(sub) -> None:
+    """``vm3ac baseline --env ENV [--policy ...] [--episodes M] [--seed S] [--eval-seed E]``."""
+    b = sub.add_parser("baseline", help="returns of scripted reference policies")
+    b.add_argument("--env", required=True, help="environment (cn3, pp2, ..., or a registry name)")
+    b.add_argument("--policy", nargs="+", choices=POLICIES, default=list(POLICIES))
+    b.add_argument("--episodes", type=int, default=10, help="episodes (default 10)")
+    b.add_argument("--seed", type=int, default=0, help="root seed whose evaluation starts to use")
+    b.add_argument("--eval-seed", type=int, default=0, dest="eval_seed")
+    b.add_argument("--env-set", nargs="+", action="extend", default=[], dest="env_set")
+
+
+def cmd_baseline(args: argparse.Namespace) -> int:
+    """``vm3ac baseline``: one JSON line per policy on stdout."""
+    kwargs = {}
+    if args.env_set:
+        from vm3ac_ref.run import parse_env_sets
+
+        kwargs = parse_env_sets(args.env_set)
+    for policy in args.policy:
+        res = baseline(args.env, policy, args.episodes, args.seed, args.eval_seed, kwargs)
+        print(json.dumps(res.record()), flush=True)
+    return 0
