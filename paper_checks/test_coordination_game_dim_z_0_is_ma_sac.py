@@ -27,6 +27,11 @@ N_EXAMPLES = 15
 # Same closed-form steps on Q tables that differ by a constant: rounding only.
 TRAJECTORY_TOL = 1e-10
 MIN_GAP = 1e-3
+# The Markov-game gap (largest policy-table difference over 5 sweeps), measured with this
+# project's code (issue 12); exact steps and solves reproduce it to ~1e-12 relative, and
+# any other temperature or shaping changes it at the 1e-2 level.
+PINNED_MARKOV_GAP = 0.2084717533882145
+PIN_RTOL = 1e-8
 MAX_SWEEPS = 5
 
 
@@ -63,4 +68,6 @@ def test_dim_z_0_differs_from_ma_sac_in_a_markov_game():
         game, policy, q, Objective(0.5, mi_coef="none"), max_sweeps=MAX_SWEEPS
     )
     n = min(len(vm3.policies), len(ma_sac.policies))
-    assert np.max(np.abs(_tables(vm3)[:n] - _tables(ma_sac)[:n])) > MIN_GAP
+    gap = np.max(np.abs(_tables(vm3)[:n] - _tables(ma_sac)[:n]))
+    assert gap > MIN_GAP
+    assert gap == pytest.approx(PINNED_MARKOV_GAP, rel=PIN_RTOL)

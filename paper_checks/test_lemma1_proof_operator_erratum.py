@@ -8,7 +8,11 @@ The lemma is true; the operator the proof analyses has a different fixed point.
 
 Negative control on fixed seeds: the proof operator's own fixed point (a true
 fixed point: its residual is ~0) is far from ``Q^pi``, while the main-text
-operator eq:bellman reproduces ``Q^pi`` of the state-value route.
+operator eq:bellman reproduces ``Q^pi`` of the state-value route.  The distance
+is pinned, per instance, to the value this project's code gives for E2's
+operator (``r + gamma g_t + gamma P^pi Q``, notes E2), so another wrong operator
+fails the check too.  (notes E2 quotes 0.76 for an unrecorded 3-state instance;
+these recorded instances give 3.434, 1.309 and 2.704.)
 """
 
 from __future__ import annotations
@@ -34,6 +38,11 @@ SOLVE_TOL = 1e-10
 # The violation must be unmistakable, far above any rounding (notes 3.3 item 5).
 MIN_VIOLATION = 1e-3
 SEEDS = (0, 1, 2)
+# ||Q_wrong - Q^pi||_inf of each seed, measured with this project's code (issue 12).
+PINNED_DISTANCE = {0: 3.4341932730332108, 1: 1.309066172948394, 2: 2.7037503162189487}
+# Two linear solves of size 12 with kappa <= 19 reproduce to ~1e-13 relative; 1e-9 leaves
+# room for other BLAS/LAPACK builds, far below the change of any other wrong operator.
+PIN_RTOL = 1e-9
 
 
 def _instance(seed):
@@ -57,4 +66,6 @@ def test_lemma1_proof_operator_has_a_different_fixed_point(seed):
     q_wrong = proof_fixed_point(game, policy, q, objective)
     residual = proof_bellman_operator(game, policy, q, objective, q_wrong) - q_wrong
     assert np.max(np.abs(residual)) <= SOLVE_TOL * scale
-    assert np.max(np.abs(q_wrong - q_pi)) > MIN_VIOLATION
+    distance = np.max(np.abs(q_wrong - q_pi))
+    assert distance > MIN_VIOLATION
+    assert distance == pytest.approx(PINNED_DISTANCE[seed], rel=PIN_RTOL)

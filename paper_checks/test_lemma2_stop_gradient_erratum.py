@@ -5,12 +5,18 @@ value keeps term (a).  Tabular analogue (notes 3.4, E5): maximise ``F_s`` with
 term (a) held constant, then set ``q`` exact (``stop_grad_a=True``).  Started
 from the agent's converged optimum of the full step, one such step lowers
 ``Q_i``; the full step from the same point does not.  Negative control on
-fixed seeds: the decrease exists.
+fixed seeds: the decrease exists, and is pinned per seed to the value this
+project's code gives (0.0238, 0.2913, 0.2358), so a step other than the
+stop-gradient one fails the check.  (notes E5 quotes 33 of 40 instances with
+a largest decrease of 0.15 for an unrecorded family; on seeds 0-39 of this
+family 38 converge within 300 steps and 35 of those decrease by more than
+1e-3, the largest by 0.524.)
 """
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from paper_checks.strategies import q_scale
 from tabular.evaluation import Objective, evaluate_state_values
@@ -27,6 +33,11 @@ MIN_VIOLATION = 1e-3
 CONVERGED = 1e-12
 MAX_OWN_STEPS = 300
 SEEDS = (0, 1, 2)
+# max(Q_old - Q_stop) of each seed, measured with this project's code (issue 12).
+PINNED_DECREASE = {0: 0.02379416273547541, 1: 0.29134530843280615, 2: 0.23576228137280308}
+# The converged point is within 1e-12 (policy distance) of the fixed point of the full
+# step, and the decrease is smooth in it: reproducible to ~1e-10 relative on every build.
+PIN_RTOL = 1e-7
 
 
 def _converged_point(seed):
@@ -54,5 +65,7 @@ def test_lemma2_does_not_cover_the_stop_gradient_step():
         _, q_full = evaluate_state_values(game, *full, objective)
         _, q_stop = evaluate_state_values(game, *stop, objective)
         assert np.all(q_full[0] >= q_old[0] - MONO_TOL * q_scale(q_old))
-        decreases.append(np.max(q_old[0] - q_stop[0]))
-    assert max(decreases) > MIN_VIOLATION
+        decrease = np.max(q_old[0] - q_stop[0])
+        assert decrease == pytest.approx(PINNED_DECREASE[seed], rel=PIN_RTOL)
+        decreases.append(decrease)
+    assert min(decreases) > MIN_VIOLATION
