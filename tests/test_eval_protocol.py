@@ -13,7 +13,7 @@ import pytest
 
 from vm3ac_ref import cli, plot
 from vm3ac_ref import train as T
-from vm3ac_ref.config import resolve_config
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.envs.registry import make_array_env, make_parallel_env
 from vm3ac_ref.evaluate import ENV_SEED_HIGH, evaluate_policy, execution_seeds
