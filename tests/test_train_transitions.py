@@ -147,3 +147,29 @@ def test_counter_env_stores_the_step_counter_and_the_documented_episode_end(tmp_
         assert np.all(bootstrap == 0.0)
     else:
         assert np.all(np.abs(bootstrap) > 0.0)
+
+
+# ----------------------------------------------------- exact resume on every preset (D-95)
+PRESETS = ("cn3", "mw2", "mw3", "mw4", "pp2", "pp3", "pp4")  # config.PAPER_PRESETS
+
+
+@pytest.mark.parametrize("env", PRESETS)
+def test_every_preset_resumes_mid_episode_bitwise_equal_to_an_uninterrupted_run(tmp_path, env):
+    """D-95 on every environment of the paper: K = 5 steps (mid-episode, past the warm-up)
+    resumed to 2K end bitwise equal to 2K steps run at once (buffer, networks, Adam, streams)."""
+    over = {"hidden": "8", "batch_size": 4, "warmup_steps": 3, "buffer_size": 64}
+    over |= {"eval_every": 10_000, "checkpoint_every": 0}
+    full = T.train(resolve_config(env, "vm3ac", {**over, "total_steps": 10}), tmp_path / "full")
+    T.train(resolve_config(env, "vm3ac", {**over, "total_steps": 5}), tmp_path / "half")
+    resumed = T.resume(tmp_path / "half", total_steps=10)
+    assert resumed.step == full.step == 10
+    assert resumed.episode is not None and full.episode is not None  # still inside episode 1
+    a, b = full.buffer.to_arrays(), resumed.buffer.to_arrays()
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k].dtype == b[k].dtype and np.array_equal(a[k], b[k]), k
+    for buf in ("actor", "critic"):
+        assert np.array_equal(full.state.params[buf].flat, resumed.state.params[buf].flat), buf
+    assert np.array_equal(full.state.target.flat, resumed.state.target.flat)
+    for name, rng in full.rngs.items():
+        assert rng.bit_generator.state == resumed.rngs[name].bit_generator.state, name
