@@ -24,7 +24,7 @@ from threadpoolctl import threadpool_limits
 from vm3ac_ref import golden
 from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.batch import Batch, Noise
-from vm3ac_ref.train import default_env_factory, env_dims
+from vm3ac_ref.run import default_env_factory, env_dims
 from vm3ac_ref.update import TrainState, init_state, update_step
 
 PORT_PATH = Path(__file__).resolve().parents[1] / "examples" / "torch_port" / "port.py"

@@ -21,13 +21,14 @@ from numpy.polynomial.hermite_e import hermegauss
 
 from tests.product_game import ProductGame
 from vm3ac_ref import evaluate as E
+from vm3ac_ref import seeding
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.networks import buffer_layouts
-from vm3ac_ref.train import env_dims
+from vm3ac_ref.run import env_dims
 from vm3ac_ref.update import init_state, policy_act
 
 STREAM = np.random.SeedSequence(2024, spawn_key=(5,))
@@ -67,7 +68,7 @@ def centralized_rollout(env, actor, cfg, dims, seeds, steps):
     """One generator draws z_t (1, Z) for everyone; the stacked policy acts on it."""
     central = np.random.default_rng(seeds.shared_latent)
     noise = [np.random.default_rng(s) for s in seeds.agent_noise]
-    env_seed = np.random.default_rng(seeds.env).integers(0, E.ENV_SEED_HIGH)
+    env_seed = np.random.default_rng(seeds.env).integers(0, seeding.ENV_SEED_HIGH)
     obs, _ = env.reset(seed=int(env_seed))
     zs, actions = [], []
     for _ in range(steps):
@@ -92,7 +93,7 @@ def test_shared_seed_execution_equals_centralized_execution_bitwise():
     cfg = VM3ACConfig(hidden=(16, 16), z_dim=8)
     dims = env_dims(env)
     actor = init_state(np.random.default_rng(1), dims, cfg).params["actor"]
-    seeds = E.execution_seeds(STREAM, 0, dims.n_agents)
+    seeds = seeding.execution_seeds(STREAM, 0, dims.n_agents)
     decentral = decentralized_rollout(env, actor, cfg, dims, seeds, "shared_seed")  # (T, N, A)
     z_central, central = centralized_rollout(env, actor, cfg, dims, seeds, len(decentral))
     assert decentral.shape == (50, 3, 2)
@@ -103,7 +104,8 @@ def test_shared_seed_execution_equals_centralized_execution_bitwise():
         assert np.array_equal(np.stack([own.standard_normal(8) for _ in range(50)]), z_central)
     # agent i needs nothing but its own parameters, observation, latent and noise
     agents = E.DecentralizedAgents(seeds, "shared_seed", dims, cfg)
-    obs, _ = env.reset(seed=int(np.random.default_rng(seeds.env).integers(0, E.ENV_SEED_HIGH)))
+    reset_seed = np.random.default_rng(seeds.env).integers(0, seeding.ENV_SEED_HIGH)
+    obs, _ = env.reset(seed=int(reset_seed))
     z, eps = agents.step_noise()
     one = Dims(1, dims.obs_dim, dims.act_dim, dims.x_dim)
     for i in range(dims.n_agents):
@@ -116,7 +118,7 @@ def test_independent_seeds_break_the_shared_latent():
     cfg = VM3ACConfig(hidden=(16, 16), z_dim=8)
     dims = env_dims(env)
     actor = init_state(np.random.default_rng(1), dims, cfg).params["actor"]
-    seeds = E.execution_seeds(STREAM, 0, dims.n_agents)
+    seeds = seeding.execution_seeds(STREAM, 0, dims.n_agents)
     independent = decentralized_rollout(env, actor, cfg, dims, seeds, "independent")
     _, central = centralized_rollout(env, actor, cfg, dims, seeds, len(independent))
     assert not np.array_equal(independent[0], central[0])
@@ -154,7 +156,7 @@ def test_e13_shared_latent_coordinates_while_zero_and_independent_do_not():
     expected = {"shared_seed": e13_shared_expectation(), "independent": 0.0, "zero": 0.0}
     assert 0.7 < expected["shared_seed"] < 0.76  # the notes' 0.731, recomputed
     for phase, (mode, value) in enumerate(expected.items()):
-        seeds = E.execution_seeds(STREAM, phase, dims.n_agents)
+        seeds = seeding.execution_seeds(STREAM, phase, dims.n_agents)
         res = E.evaluate_policy(env, actor, cfg, dims, seeds, MC_EPISODES, mode)
         se = res.returns.std(ddof=1) / np.sqrt(MC_EPISODES)
         assert abs(res.mean - value) < MC_SE * se, (mode, res.mean, value)

@@ -32,7 +32,8 @@ from tabular.policies import LatentPolicy, execution_joint
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.distributions import squashed_gaussian_sample
-from vm3ac_ref.evaluate import DecentralizedAgents, execution_seeds
+from vm3ac_ref.evaluate import DecentralizedAgents
+from vm3ac_ref.seeding import execution_seeds
 
 SLOPE_Z, SIGMA_EPS = 3.0, 0.3  # a^k = tanh(SLOPE_Z z_1 + SIGMA_EPS eps^k), notes E13
 # 300 probabilists' Gauss-Hermite nodes: the integrand tanh(3z) has poles at z = +-i pi/6,

@@ -12,12 +12,14 @@ import numpy as np
 import pytest
 
 from vm3ac_ref import cli, plot
+from vm3ac_ref import run as R
 from vm3ac_ref import train as T
 from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.envs.registry import make_array_env, make_parallel_env
-from vm3ac_ref.evaluate import ENV_SEED_HIGH, evaluate_policy, execution_seeds
+from vm3ac_ref.evaluate import evaluate_policy
 from vm3ac_ref.io import read_csv, read_json, read_npz
+from vm3ac_ref.seeding import ENV_SEED_HIGH, execution_seeds, stream_seed
 
 PRODUCT = "tests.product_game:parallel_env"
 TINY = {"hidden": "8", "batch_size": 8, "buffer_size": 1000}
@@ -76,7 +78,7 @@ def test_two_evaluations_of_the_same_policy_give_identical_returns(tmp_path):
     cfg = tiny("cn3", total_steps=30, warmup_steps=100, eval_every=10, eval_episodes=2)
     T.train(cfg, tmp_path / "r")
     header, rows = read_csv(tmp_path / "r" / T.EVALS)
-    returns = rows[:, [header.index(h) for h in ("return_mean", "return_std", *T.EVAL_RETURNS)]]
+    returns = rows[:, [header.index(h) for h in ("return_mean", "return_std", *R.EVAL_RETURNS)]]
     assert rows[:, 0].tolist() == [0, 10, 20, 30]
     assert np.all(returns == returns[0]) and returns[0, 0] != 0.0
     env = make_array_env("cn3")
@@ -114,7 +116,7 @@ def test_rows_report_the_configured_action_and_both_actions_from_the_same_starts
     assert col["step"].tolist() == [0, 10]
     assert np.all(np.isnan(rows[0, header.index(T.LOSS_KEYS[0]) :]))  # no update before step 0
     env = make_array_env("cn3")
-    seeds = execution_seeds(T.stream_seed(0, "eval"), 0, run.dims.n_agents)
+    seeds = execution_seeds(stream_seed(0, "eval"), 0, run.dims.n_agents)
     untrained = T.new_run(cfg, run.dims).state.params
     for step_row, params in ((0, untrained), (1, run.state.params)):
         for action, prefix in (("mean", "mean_action"), ("sample", "sampled")):
@@ -172,14 +174,14 @@ def test_evaluate_says_what_a_return_is(tmp_path, capsys):
     ],
 )
 def test_env_set_reads_python_literals_or_strings(pair, value):
-    parsed = T.parse_env_sets([pair])
+    parsed = R.parse_env_sets([pair])
     assert list(parsed.values()) == [value] and type(parsed[pair.split("=")[0]]) is type(value)
 
 
 @pytest.mark.parametrize("pair", ["noequals", "=3", "not an id=3", "xs=[1, 2]", "d={'a': 1}"])
 def test_env_set_refuses_malformed_pairs_and_containers(pair):
     with pytest.raises(ValueError, match="--env-set"):
-        T.parse_env_sets([pair])
+        R.parse_env_sets([pair])
 
 
 def cli_train(out, steps, extra=()):

@@ -10,6 +10,7 @@ from vm3ac_ref import maddpg, maven
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
+from vm3ac_ref.seeding import child_seed, execution_seeds
 from vm3ac_ref.update import init_state
 
 CFG = VM3ACConfig(hidden=(8,), z_dim=3)
@@ -45,12 +46,12 @@ class ScaledRewards:
 def test_child_seed_is_the_spawned_child():
     for k in range(3):
         spawned = np.random.SeedSequence(11, spawn_key=(5,)).spawn(k + 1)[k]
-        assert np.array_equal(E.child_seed(STREAM, k).generate_state(4), spawned.generate_state(4))
+        assert np.array_equal(child_seed(STREAM, k).generate_state(4), spawned.generate_state(4))
 
 
 def test_phases_have_distinct_seeds_and_a_phase_is_reproducible():
-    a, b = E.execution_seeds(STREAM, 0, 2), E.execution_seeds(STREAM, 1, 2)
-    again = E.execution_seeds(STREAM, 0, 2)
+    a, b = execution_seeds(STREAM, 0, 2), execution_seeds(STREAM, 1, 2)
+    again = execution_seeds(STREAM, 0, 2)
     assert (
         a.shared_latent.generate_state(2).tolist() == again.shared_latent.generate_state(2).tolist()
     )
@@ -58,12 +59,12 @@ def test_phases_have_distinct_seeds_and_a_phase_is_reproducible():
     noise = [s.generate_state(2).tolist() for s in a.agent_noise]
     assert noise[0] != noise[1]
     with pytest.raises(ValueError, match="phase"):
-        E.execution_seeds(STREAM, -1, 2)
+        execution_seeds(STREAM, -1, 2)
 
 
 @pytest.mark.parametrize("mode", E.EXEC_Z_MODES)
 def test_each_agent_draws_from_its_own_generators(mode):
-    seeds = E.execution_seeds(STREAM, 3, 2)
+    seeds = execution_seeds(STREAM, 3, 2)
     agents = E.DecentralizedAgents(seeds, mode, DIMS, CFG)
     draws = [agents.step_noise() for _ in range(STEPS)]
     z = np.stack([d[0] for d in draws])  # (T, N, 1, Z)
@@ -85,7 +86,7 @@ def test_each_agent_draws_from_its_own_generators(mode):
 
 def test_return_is_the_sum_over_steps_of_the_mean_reward_over_agents():
     env = ScaledRewards(ArrayEnv(ProductGame(horizon=4)), [1.0, 3.0])
-    seeds = E.execution_seeds(STREAM, 0, 2)
+    seeds = execution_seeds(STREAM, 0, 2)
     res = E.evaluate_policy(env, actor(), CFG, DIMS, seeds, episodes=2, exec_z="shared_seed")
     r = np.array(env.rewards).reshape(2, 4, 2)  # (episodes, T, N)
     assert np.array_equal(res.lengths, [4, 4])
@@ -96,7 +97,7 @@ def test_return_is_the_sum_over_steps_of_the_mean_reward_over_agents():
 def test_mean_action_is_tanh_of_the_policy_mean():
     """One-shot product game, z = 0, mean actions: every episode earns tanh(m_1) tanh(m_2)."""
     params = actor(seed=3)
-    seeds = E.execution_seeds(STREAM, 0, 2)
+    seeds = execution_seeds(STREAM, 0, 2)
     env = ArrayEnv(ProductGame())
     res = E.evaluate_policy(env, params, CFG, DIMS, seeds, 5, "zero", "mean")
     inp = np.concatenate([np.ones((2, 1, 1)), np.zeros((2, 1, 3))], axis=-1)  # (N, 1, O + Z)
@@ -108,9 +109,7 @@ def test_mean_action_is_tanh_of_the_policy_mean():
 def test_evaluation_is_deterministic_given_its_seeds():
     env = ArrayEnv(ProductGame(horizon=3))
     runs = [
-        E.evaluate_policy(
-            env, actor(), CFG, DIMS, E.execution_seeds(STREAM, p, 2), 4, "shared_seed"
-        )
+        E.evaluate_policy(env, actor(), CFG, DIMS, execution_seeds(STREAM, p, 2), 4, "shared_seed")
         for p in (0, 0, 1)
     ]
     assert np.array_equal(runs[0].returns, runs[1].returns)
@@ -119,7 +118,7 @@ def test_evaluation_is_deterministic_given_its_seeds():
 
 def test_non_finite_evaluation_reward_names_the_agent():
     env = ArrayEnv(ProductGame(horizon=3, bad_reward_at=2, bad_agent=0))
-    seeds = E.execution_seeds(STREAM, 0, 2)
+    seeds = execution_seeds(STREAM, 0, 2)
     with pytest.raises(FloatingPointError, match="evaluation reward at step 2, agent 'agent_0'"):
         E.evaluate_policy(env, actor(), CFG, DIMS, seeds, 1)
 
@@ -135,7 +134,7 @@ def test_raise_if_nonfinite_names_agents_or_entries():
 
 
 def test_bad_arguments_raise_value_errors():
-    seeds = E.execution_seeds(STREAM, 0, 2)
+    seeds = execution_seeds(STREAM, 0, 2)
     env = ArrayEnv(ProductGame())
     with pytest.raises(ValueError, match="exec_z"):
         E.evaluate_policy(env, actor(), CFG, DIMS, seeds, 1, exec_z="broadcast")
@@ -156,7 +155,7 @@ def uniform_category(u: float, k: int) -> int:
 @pytest.mark.parametrize("mode", E.EXEC_Z_MODES)
 def test_maven_agents_hold_one_categorical_latent_per_episode(mode):
     """D-145: k^i drawn at each episode start from agent i's latent generator, held every step."""
-    seeds = E.execution_seeds(STREAM, 2, 2)
+    seeds = execution_seeds(STREAM, 2, 2)
     agents = E.DecentralizedAgents(seeds, mode, DIMS, MAVEN)
     params = maven.init_state(np.random.default_rng(0), DIMS, MAVEN).params
     shared = mode in ("zero", "shared_seed")  # zero has no categorical meaning: shared (D-145)
@@ -178,7 +177,7 @@ def test_maven_execution_uses_the_learned_latent_distribution():
     zpol["zpol/W1"][...] = 0.0
     zpol["zpol/b1"][...] = [0.0, 50.0]
     params = state.params | {"latent": zpol}
-    seeds = E.execution_seeds(STREAM, 0, 2)
+    seeds = execution_seeds(STREAM, 0, 2)
     env = ArrayEnv(ProductGame())
     res = E.evaluate_policy(
         env, params["actor"], cfg, DIMS, seeds, 5, "shared_seed", "mean", params
@@ -193,7 +192,7 @@ def test_maven_execution_uses_the_learned_latent_distribution():
 def test_maddpg_is_executed_as_its_deterministic_policy(eval_action):
     """D-146: mu(o) = tanh(MLP(o)), no exploration noise, whatever eval_action says."""
     params = maddpg.init_state(np.random.default_rng(2), DIMS, MADDPG).params["actor"]
-    seeds = E.execution_seeds(STREAM, 0, 2)
+    seeds = execution_seeds(STREAM, 0, 2)
     env = ArrayEnv(ProductGame())
     res = E.evaluate_policy(env, params, MADDPG, DIMS, seeds, 4, "independent", eval_action)
     out, _ = mlp_forward(params.group("policy"), np.ones((2, 1, 1)))  # (N, 1, A)

@@ -9,12 +9,13 @@ from threadpoolctl import threadpool_info
 import vm3ac_ref
 from tests.mlp_oracle import mlp_forward
 from tests.product_game import ProductGame
-from vm3ac_ref import algorithms, maven
+from vm3ac_ref import _malloc, algorithms, maven
 from vm3ac_ref import train as T
 from vm3ac_ref.algorithms import ALGOS, resolve_config
 from vm3ac_ref.config import PAPER_PRESETS
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.io import from_json_array, read_csv, read_json, read_npz
+from vm3ac_ref.seeding import STREAMS, stream_seed
 
 PRODUCT = "tests.product_game:parallel_env"
 # Tiny networks and short schedules: a step of every test run costs ~1 ms.
@@ -53,16 +54,16 @@ def assert_same_checkpoint(dir_a, dir_b):
 
 # ------------------------------------------------------------------- randomness
 def test_streams_are_the_spawned_children_of_the_root_seed():
-    children = np.random.SeedSequence(7).spawn(len(T.STREAMS))
-    for name, child in zip(T.STREAMS, children, strict=True):
-        assert np.array_equal(T.stream_seed(7, name).generate_state(4), child.generate_state(4))
+    children = np.random.SeedSequence(7).spawn(len(STREAMS))
+    for name, child in zip(STREAMS, children, strict=True):
+        assert np.array_equal(stream_seed(7, name).generate_state(4), child.generate_state(4))
     with pytest.raises(ValueError, match="stream"):
-        T.stream_seed(7, "nope")
+        stream_seed(7, "nope")
 
 
 def test_warmup_actions_are_uniform_draws_of_the_exploration_stream(tmp_path):
     run = T.train(tiny("cn3", total_steps=60, eval_every=1000), tmp_path / "r")
-    rng = np.random.default_rng(T.stream_seed(0, "explore"))
+    rng = np.random.default_rng(stream_seed(0, "explore"))
     expected = np.stack([rng.uniform(-1.0, 1.0, size=(3, 2)) for _ in range(50)])  # (W, N, A)
     stored = run.buffer.arrays["actions"][:, :50].transpose(1, 0, 2)  # (W, N, A)
     assert np.array_equal(stored, expected)
@@ -132,11 +133,11 @@ def test_evals_rows_hold_mean_losses_since_the_previous_row(tmp_path, monkeypatc
     real = algorithms.ALGORITHMS["vm3ac"]
 
     def recording(*args):
-        state, info = real.update_step(*args)
+        state, info, record = real.update_step_recorded(*args)
         seen.append((args[0].n_updates, info))
-        return state, info
+        return state, info, record
 
-    patched = dataclasses.replace(real, update_step=recording)
+    patched = dataclasses.replace(real, update_step_recorded=recording)
     monkeypatch.setitem(algorithms.ALGORITHMS, "vm3ac", patched)
     cfg = tiny(PRODUCT, total_steps=40, warmup_steps=15, eval_every=10, z_dim=2, eval_episodes=3)
     T.train(cfg, tmp_path / "r")
@@ -348,10 +349,10 @@ def test_maven_latent_is_drawn_once_per_episode_and_fed_at_every_step(tmp_path):
     over = {"warmup_steps": 0, "update_every": 100, "eval_every": 100}
     cfg = tiny(PRODUCT, "maven", total_steps=12, **over)  # no gradient step: the initial actor
     run = T.train(cfg, tmp_path / "r", product_factory(horizon=3))
-    latent_rng = np.random.default_rng(T.stream_seed(0, "latent"))
+    latent_rng = np.random.default_rng(stream_seed(0, "latent"))
     k = np.floor(2 * latent_rng.random(4)).astype(int)  # (E,) uniform over K = 2 categories
     assert np.array_equal(run.buffer.arrays["latent"][:12], np.repeat(k, 3))
-    explore = np.random.default_rng(T.stream_seed(0, "explore"))
+    explore = np.random.default_rng(stream_seed(0, "explore"))
     init = T.new_run(cfg, run.dims).state.params["actor"]
     for t in range(12):
         z = np.eye(2)[[k[t // 3]]]  # (1, K)
@@ -368,14 +369,14 @@ def test_maven_minibatches_carry_their_episode_latents_and_the_latent_policy_lea
 
     def recording(state, batch, *rest):
         seen.append(batch)
-        return real.update_step(state, batch, *rest)
+        return real.update_step_recorded(state, batch, *rest)
 
     monkeypatch.setitem(
-        algorithms.ALGORITHMS, "maven", dataclasses.replace(real, update_step=recording)
+        algorithms.ALGORITHMS, "maven", dataclasses.replace(real, update_step_recorded=recording)
     )
     over = {"warmup_steps": 5, "eval_every": 100, "latent_policy": "learned", "batch_size": 8}
     run = T.train(tiny(PRODUCT, "maven", total_steps=20, **over), tmp_path / "r")
-    replay = np.random.default_rng(T.stream_seed(0, "replay"))
+    replay = np.random.default_rng(stream_seed(0, "replay"))
     stored = run.buffer.arrays["latent"][:20]  # (T,) one-shot episodes: one k per step
     assert len(seen) == 16 and len(set(stored.tolist())) == 2
     for u, batch in enumerate(seen):  # update u runs after env step 5 + u, on 5 + u transitions
@@ -392,13 +393,13 @@ def test_maddpg_collects_with_clipped_gaussian_exploration_and_draws_no_update_n
     cfg = tiny(PRODUCT, "maddpg", total_steps=10, **over)
     run = T.train(cfg, tmp_path / "r")
     out, _ = mlp_forward(run.state.params["actor"].group("policy"), np.ones((2, 1, 1)))
-    explore = np.random.default_rng(T.stream_seed(0, "explore"))
+    explore = np.random.default_rng(stream_seed(0, "explore"))
     eps = np.stack([explore.standard_normal((2, 1)) for _ in range(10)], axis=1)  # (N, T, A)
     expected = np.clip(np.tanh(out) + 0.5 * eps, -1.0, 1.0)  # (N, T, A)
     assert np.array_equal(run.buffer.arrays["actions"][:, :10], expected)
     assert np.any(np.abs(expected) == 1.0)  # the clip is exercised at sigma = 0.5
     updated = T.train(tiny(PRODUCT, "maddpg", total_steps=10, warmup_steps=2), tmp_path / "u")
-    fresh = np.random.default_rng(T.stream_seed(0, "update"))
+    fresh = np.random.default_rng(stream_seed(0, "update"))
     assert updated.state.n_updates > 0
     assert updated.rngs["update"].bit_generator.state == fresh.bit_generator.state
 
@@ -467,19 +468,24 @@ def test_every_algorithm_trains_evaluates_and_resumes_on_every_preset(tmp_path, 
 def test_allocator_tuning_is_opt_in_and_a_no_op_outside_glibc(monkeypatch):
     """Without VM3AC_TUNE_MALLOC=1 nothing is called; a non-glibc C library is left alone."""
     calls = []
-    monkeypatch.delenv(T.TUNE_MALLOC_ENV, raising=False)
-    monkeypatch.setattr(T, "tune_allocator", lambda: calls.append(1) or True)
-    assert T.tune_allocator_if_asked() is False and not calls
-    monkeypatch.setenv(T.TUNE_MALLOC_ENV, "1")
-    assert T.tune_allocator_if_asked() is True and calls == [1]
+    monkeypatch.delenv(_malloc.TUNE_MALLOC_ENV, raising=False)
+    monkeypatch.setattr(_malloc, "tune_allocator", lambda: calls.append(1) or True)
+    assert _malloc.tune_allocator_if_asked() is False and not calls
+    monkeypatch.setenv(_malloc.TUNE_MALLOC_ENV, "1")
+    assert _malloc.tune_allocator_if_asked() is True and calls == [1]
     monkeypatch.undo()
-    monkeypatch.setattr(T.platform, "libc_ver", lambda: ("", ""))
-    monkeypatch.setattr(T.ctypes, "CDLL", lambda *a: pytest.fail("CDLL loaded outside glibc"))
-    assert T.tune_allocator() is False
+    monkeypatch.setattr(_malloc.platform, "libc_ver", lambda: ("", ""))
+    monkeypatch.setattr(_malloc.ctypes, "CDLL", lambda *a: pytest.fail("CDLL loaded outside glibc"))
+    assert _malloc.tune_allocator() is False
+
+
+def test_the_training_loop_never_touches_the_allocator():
+    """D-152: the tuning is an opt-in of the command line, not on the algorithm's path."""
+    assert not hasattr(T, "tune_allocator") and not hasattr(T, "tune_allocator_if_asked")
 
 
 def test_tuned_allocator_trains_bitwise_the_same_run(tmp_path):
-    """D-152: the same run with VM3AC_TUNE_MALLOC=1 (a fresh process) writes the same checkpoint."""
+    """D-152: ``vm3ac train`` with VM3AC_TUNE_MALLOC=1 (a fresh process): the same checkpoint."""
     import os
     import platform
     import subprocess
@@ -487,16 +493,17 @@ def test_tuned_allocator_trains_bitwise_the_same_run(tmp_path):
 
     code = (
         "import sys\n"
-        "from vm3ac_ref import train as T\n"
-        "from vm3ac_ref.algorithms import resolve_config\n"
-        "cfg = resolve_config('cn3', 'vm3ac', {'hidden': '16,16', 'batch_size': 32,\n"
-        "    'warmup_steps': 50, 'buffer_size': 10000, 'total_steps': 90, 'eval_every': 1000})\n"
-        "T.train(cfg, sys.argv[1])\n"
-        "print(T.tune_allocator_if_asked())\n"
+        "from vm3ac_ref import _malloc, cli\n"
+        "applied, real = [], _malloc.tune_allocator\n"
+        "_malloc.tune_allocator = lambda: applied.append(real()) or applied[-1]\n"
+        "status = cli.main(['train', '--env', 'cn3', '--steps', '90', '--out', sys.argv[1],\n"
+        "    '--quiet', '--set', 'hidden=16,16', 'batch_size=32', 'warmup_steps=50',\n"
+        "    'buffer_size=10000', 'eval_every=1000'])\n"
+        "print(status, applied)\n"
     )
     outputs = []
     for flag, name in (("0", "plain"), ("1", "tuned")):
-        env = os.environ | {T.TUNE_MALLOC_ENV: flag}
+        env = os.environ | {_malloc.TUNE_MALLOC_ENV: flag}
         done = subprocess.run(
             [sys.executable, "-c", code, str(tmp_path / name)],
             capture_output=True,
@@ -506,5 +513,5 @@ def test_tuned_allocator_trains_bitwise_the_same_run(tmp_path):
         )
         assert done.returncode == 0, done.stderr
         outputs.append(done.stdout.strip())
-    assert outputs == ["False", str(platform.libc_ver()[0] == "glibc")]
+    assert outputs == ["0 []", f"0 [{platform.libc_ver()[0] == 'glibc'}]"]
     assert_same_checkpoint(tmp_path / "plain", tmp_path / "tuned")

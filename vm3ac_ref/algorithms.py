@@ -12,6 +12,7 @@ Each algorithm is one module with the API of :mod:`vm3ac_ref.update`:
 ``init_state(rng, dims, cfg)``                            networks, targets, Adam moments
 ``sample_noise(rng, B, dims, cfg)``                       the random numbers of one update
 ``update_step(state, batch, noise, cfg, dims)``           one gradient step, ``(state, info)``
+``update_step_recorded(state, batch, noise, cfg, dims)``  the same, ``(state, info, record)``
 ``polyak_targets(state, cfg)``                            the target update
 ``policy_act(actor, obs, z, eps, cfg, dims, mean)``       actions ``(N, B, A)``
 ``state_to_arrays(state)`` / ``state_from_arrays(...)``   checkpoints
@@ -133,6 +134,7 @@ class Algorithm:
     init_state: Callable
     sample_noise: Callable
     update_step: Callable
+    update_step_recorded: Callable
     polyak_targets: Callable
     policy_act: Callable
     state_to_arrays: Callable
@@ -149,6 +151,7 @@ _API = (
     "init_state",
     "sample_noise",
     "update_step",
+    "update_step_recorded",
     "polyak_targets",
     "policy_act",
     "state_to_arrays",

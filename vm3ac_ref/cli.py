@@ -142,9 +142,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_train(args) -> int:
-    """``vm3ac train``: validate everything, then train or resume."""
-    from vm3ac_ref import train
+    """``vm3ac train``: validate everything, then train or resume.
 
+    With ``VM3AC_TUNE_MALLOC=1`` the process's allocator is tuned first
+    (speed only, D-152).
+    """
+    from vm3ac_ref import _malloc, run, train
+
+    _malloc.tune_allocator_if_asked()
     progress = not args.quiet
     if args.resume:
         given = [f"--{k}" for k in ("env", "algo", "seed", "out") if getattr(args, k) is not None]
@@ -163,7 +168,7 @@ def cmd_train(args) -> int:
         k: v for k, v in (("total_steps", args.steps), ("seed", args.seed)) if v is not None
     }
     if args.env_set:
-        overrides["env_kwargs"] = train.parse_env_sets(args.env_set)  # D-174
+        overrides["env_kwargs"] = run.parse_env_sets(args.env_set)  # D-174
     config = resolve_config(args.env, args.algo or "vm3ac", overrides, training=True)  # D-175
     train.train(config, args.out, progress=progress)
     return 0

@@ -43,26 +43,12 @@ import numpy as np
 from vm3ac_ref.algorithms import NO_LATENT, algorithm_for
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.seeding import ENV_SEED_HIGH, ExecutionSeeds
 
 EXEC_Z_MODES = ("zero", "shared_seed", "independent")
 EVAL_ACTIONS = ("sample", "mean")
 # What a return is (D-92), said wherever a return is reported.
 RETURN_UNIT = "sum over the episode's steps of the mean reward over agents (D-92)"
-# Environment reset seeds are drawn in [0, ENV_SEED_HIGH): every gymnasium /
-# PettingZoo seeding routine accepts a non-negative 31-bit integer.
-ENV_SEED_HIGH = 2**31 - 1
-# Children of a phase's SeedSequence (D-93): episode seeds, the shared latent
-# seed, the per-agent policy-noise seeds, the per-agent independent latents.
-_ENV, _SHARED_LATENT, _AGENT_NOISE, _AGENT_LATENT = 0, 1, 2, 3
-
-
-def child_seed(ss: np.random.SeedSequence, *key: int) -> np.random.SeedSequence:
-    """The descendant of ``ss`` at ``key`` (as ``spawn`` would make it), without spawning.
-
-    ``SeedSequence.spawn`` child ``k`` is ``SeedSequence(entropy, spawn_key + (k,))``;
-    building it directly keeps every stream a pure function of its key.
-    """
-    return np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, *key))
 
 
 def raise_if_nonfinite(values, quantity: str, step: int, agents: Sequence[str]) -> None:
@@ -78,43 +64,6 @@ def raise_if_nonfinite(values, quantity: str, step: int, agents: Sequence[str]) 
     idx = tuple(int(k) for k in np.argwhere(bad)[0])
     who = f"agent {agents[idx[0]]!r}" if v.ndim >= 1 and v.shape[0] == len(agents) else "entry"
     raise FloatingPointError(f"non-finite {quantity} at step {step}, {who} (index {idx}): {v[idx]}")
-
-
-@dataclass(frozen=True)
-class ExecutionSeeds:
-    """The seeds of one execution phase: what is distributed once, at its start (D-93).
-
-    Attributes
-    ----------
-    env : SeedSequence
-        Reset seeds of the phase's episodes.
-    shared_latent : SeedSequence
-        The one seed of Sec. 4.2; every agent builds its own generator from it.
-    agent_noise : tuple of SeedSequence
-        Agent i's policy-noise seed, length N.
-    agent_latent : tuple of SeedSequence
-        Agent i's own latent seed for ``exec_z = "independent"``, length N.
-    """
-
-    env: np.random.SeedSequence
-    shared_latent: np.random.SeedSequence
-    agent_noise: tuple[np.random.SeedSequence, ...]
-    agent_latent: tuple[np.random.SeedSequence, ...]
-
-
-def execution_seeds(
-    eval_stream: np.random.SeedSequence, phase: int, n_agents: int
-) -> ExecutionSeeds:
-    """The seeds of execution phase ``phase`` (the phase-th evaluation of a run), D-93."""
-    if int(phase) < 0:
-        raise ValueError(f"phase: expected >= 0, got {phase}")
-    ss = child_seed(eval_stream, int(phase))
-    return ExecutionSeeds(
-        env=child_seed(ss, _ENV),
-        shared_latent=child_seed(ss, _SHARED_LATENT),
-        agent_noise=tuple(child_seed(ss, _AGENT_NOISE, i) for i in range(n_agents)),
-        agent_latent=tuple(child_seed(ss, _AGENT_LATENT, i) for i in range(n_agents)),
-    )
 
 
 class DecentralizedAgents:

@@ -51,7 +51,6 @@ from vm3ac_ref._state import flatten_grads
 from vm3ac_ref.algorithms import ALGOS, RunConfig, algorithm_for, resolve_config
 from vm3ac_ref.batch import Batch, Dims, Noise, n_latents
 from vm3ac_ref.config import VM3ACConfig
-from vm3ac_ref.evaluate import child_seed
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.io import atomic_write_bytes, write_json
 from vm3ac_ref.losses import actor_loss
@@ -67,6 +66,7 @@ from vm3ac_ref.networks import (
 )
 from vm3ac_ref.nn import mlp_apply
 from vm3ac_ref.optim import AdamConfig
+from vm3ac_ref.seeding import child_seed
 from vm3ac_ref.update import TrainState, compute_gradients
 
 FORMAT_NAME = "vm3ac-golden"
@@ -699,7 +699,7 @@ def export_update_trace(config: RunConfig, dims: Dims, steps: int, command=None)
     :mod:`vm3ac_ref.algorithms` (``init_state``, ``sample_noise``,
     ``with_latent``, ``update_step``).
     """
-    from vm3ac_ref.train import stream_seed
+    from vm3ac_ref.seeding import stream_seed
 
     check_config(config)
     if isinstance(steps, bool) or int(steps) < 1:
@@ -794,7 +794,7 @@ def _acting_noise(run, copies: dict, t: int, starting: bool, spec) -> dict[str, 
 
 def _add_env_step(trace: Trace, run, copies: dict, t: int, starting: bool, spec) -> None:
     """Append the acting noise and the stored transition of environment step ``t``."""
-    from vm3ac_ref.evaluate import ENV_SEED_HIGH
+    from vm3ac_ref.seeding import ENV_SEED_HIGH
 
     prefix, kinds = f"env/{t}/", spec.env_kinds
     if starting:

@@ -1,0 +1,324 @@
+"""A training run as data: its state, the episode in progress, and their files.
+
+A :class:`Run` is everything a training run holds (networks and Adam
+moments, replay buffer, generators, counters, evaluation rows, the episode
+in progress); a checkpoint is exactly a Run serialized
+(:func:`run_to_arrays`, :func:`run_from_arrays`), so resuming continues
+bitwise as if never stopped (D-95, D-147).  The files of a run directory:
+
+* ``config.json``: the resolved RunConfig, the seed and the package version
+  (:func:`write_config`), small and separate from the checkpoint;
+* ``evals.csv``: one row per evaluation (``EVAL_HEADER``, D-97, D-173);
+* ``checkpoint.npz``: the Run (format ``CHECKPOINT_FORMAT``), arrays plus
+  JSON metadata, never pickled (D-90).
+
+The environment of a run is named by ``TrainConfig.env`` and built with
+its ``env_kwargs`` (D-174) by :func:`default_env_factory`.  The loop that
+advances a Run is :mod:`vm3ac_ref.train`; where its random numbers come
+from is :mod:`vm3ac_ref.seeding`.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import vm3ac_ref
+from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for
+from vm3ac_ref.batch import Dims
+from vm3ac_ref.buffer import ReplayBuffer
+from vm3ac_ref.envs.registry import env_names, make_array_env
+from vm3ac_ref.io import from_json_array, json_array, read_npz, write_json, write_npz
+from vm3ac_ref.seeding import generator_from_state, stream_generators, stream_seed
+from vm3ac_ref.update import TrainState
+
+LOSS_KEYS = ("loss_v", "loss_q", "loss_actor", "entropy", "log_q")
+# return_mean/return_std: the configured eval_action; then each action explicitly (D-173).
+EVAL_COLUMNS = {"mean": "mean_action", "sample": "sampled"}  # eval_action -> column prefix
+EVAL_RETURNS = tuple(f"{c}_return_{m}" for c in EVAL_COLUMNS.values() for m in ("mean", "std"))
+EVAL_HEADER = ("step", "wall_time", "return_mean", "return_std", *EVAL_RETURNS, *LOSS_KEYS)
+CHECKPOINT = "checkpoint.npz"
+CONFIG = "config.json"
+EVALS = "evals.csv"
+# 2: the buffer's episode latent, the episode's x_0, latent and return (D-143, D-147).
+# 3: evaluation rows with both actions' returns (D-173).
+CHECKPOINT_FORMAT = 3
+
+EnvFactory = Callable[[RunConfig], object]
+
+
+def default_env_factory(config: RunConfig):
+    """``make_array_env(config.train.env, **config.train.env_kwargs)`` (registry, D-174)."""
+    return make_array_env(config.train.env, **config.train.env_kwargs)
+
+
+def parse_env_sets(pairs: list[str] | None) -> dict[str, bool | int | float | str | None]:
+    """``--env-set`` pairs -> constructor keyword arguments (D-174).
+
+    ``["continuous_actions=True", "N=3", "mode=fast"]`` ->
+    ``{"continuous_actions": True, "N": 3, "mode": "fast"}``: a value is read
+    as a Python literal (``ast.literal_eval``) when it is a bool, int,
+    float or None literal, else kept as the string itself; later pairs win.
+    """
+    out: dict[str, bool | int | float | str | None] = {}
+    for pair in pairs or []:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--env-set {pair!r}: expected name=value with an identifier name")
+        try:
+            value = ast.literal_eval(text.strip())
+        except (ValueError, SyntaxError):
+            value = text.strip()
+        if not isinstance(value, bool | int | float | str | None):
+            raise ValueError(
+                f"--env-set {pair!r}: expected a bool, int, float, str or None value, "
+                f"got {type(value).__name__}"
+            )
+        out[key] = value
+    return out
+
+
+def check_env_name(name: str) -> None:
+    """Raise ValueError unless ``name`` can name an environment of the registry.
+
+    Registered and short names are checked here; a ``"module:attr"`` factory
+    or a PettingZoo id is checked when it is built, still before any output.
+    """
+    names = tuple(env_names())
+    if name not in names and ":" not in name and "/" not in name:
+        raise ValueError(
+            f"TrainConfig.env: unknown environment {name!r}; expected one of {names}, "
+            "a 'module:attr' ParallelEnv factory or a PettingZoo registry id"
+        )
+
+
+def env_dims(env) -> Dims:
+    """N, O, A, X of an ArrayEnv."""
+    return Dims(
+        n_agents=int(env.n_agents),
+        obs_dim=int(env.obs_dim),
+        act_dim=int(env.act_dim),
+        x_dim=int(env.x_dim),
+    )
+
+
+# ---------------------------------------------------------------------- run state
+@dataclass
+class Episode:
+    """The episode in progress (D-95, D-147).
+
+    Attributes
+    ----------
+    seed : int
+        Its reset seed.
+    obs, x : ndarray
+        ``o_t (N, O)`` and ``x_t (X,)``, the current observations and input.
+    x0 : ndarray
+        ``x_0 (X,)`` in the run's dtype, the episode's first centralized input.
+    latent : int
+        Its latent k (``NO_LATENT`` for algorithms without one).
+    ret : ndarray
+        ``(N,)`` each agent's undiscounted return so far (float64).
+    actions : list of ndarray
+        The actions ``(N, A)`` taken so far (replayed on resume).
+    """
+
+    seed: int
+    obs: np.ndarray
+    x: np.ndarray
+    x0: np.ndarray
+    latent: int
+    ret: np.ndarray
+    actions: list[np.ndarray] = field(default_factory=list)
+
+
+@dataclass
+class Run:
+    """Everything a training run holds; a checkpoint is exactly this, serialized."""
+
+    config: RunConfig
+    dims: Dims
+    state: TrainState
+    buffer: ReplayBuffer
+    rngs: dict[str, np.random.Generator]
+    step: int = 0
+    episodes: int = 0
+    episode: Episode | None = None
+    loss_sums: np.ndarray = field(default_factory=lambda: np.zeros(len(LOSS_KEYS)))
+    loss_count: int = 0
+    evals: list[list[float]] = field(default_factory=list)
+    wall_before: float = 0.0
+    started: float = field(default_factory=time.monotonic)
+    checkpoint_step: int | None = None
+
+    @property
+    def wall_time(self) -> float:
+        """Seconds of training so far, over every session of the run."""
+        return self.wall_before + (time.monotonic() - self.started)
+
+    @property
+    def alg(self) -> Algorithm:
+        """The run's algorithm: its module's functions and loop hooks (D-140)."""
+        return algorithm_for(self.config.algo)
+
+
+def new_run(config: RunConfig, dims: Dims) -> Run:
+    """A fresh run: networks from the init stream, an empty buffer, generators at their seeds."""
+    seed = config.train.seed
+    init = algorithm_for(config.algo).init_state
+    state = init(np.random.default_rng(stream_seed(seed, "init")), dims, config.algo)
+    buffer = ReplayBuffer(config.train.buffer_size, dims, config.algo.dtype)
+    rngs = stream_generators(seed)  # D-94
+    return Run(config=config, dims=dims, state=state, buffer=buffer, rngs=rngs)
+
+
+# ------------------------------------------------------------------ checkpoints
+def run_to_arrays(run: Run) -> dict[str, np.ndarray]:
+    """The checkpoint of ``run``: every array, plus JSON metadata in ``meta``."""
+    arrays = {f"state/{k}": v for k, v in run.alg.state_to_arrays(run.state).items()}
+    arrays |= {f"buffer/{k}": v for k, v in run.buffer.to_arrays().items()}
+    ep = run.episode
+    if ep is not None:
+        N, A = run.dims.n_agents, run.dims.act_dim
+        acts = np.stack(ep.actions) if ep.actions else np.zeros((0, N, A))  # (T, N, A)
+        arrays |= {"episode/actions": acts, "episode/obs": ep.obs, "episode/x": ep.x}
+        arrays |= {"episode/x0": ep.x0, "episode/return": ep.ret}  # D-147
+    arrays["evals"] = np.array(run.evals, dtype=np.float64).reshape(-1, len(EVAL_HEADER))
+    arrays["loss_sums"] = run.loss_sums.copy()
+    meta = {
+        "format": CHECKPOINT_FORMAT,
+        "version": vm3ac_ref.__version__,
+        "config": run.config.to_dict(),
+        "dims": [run.dims.n_agents, run.dims.obs_dim, run.dims.act_dim, run.dims.x_dim],
+        "step": run.step,
+        "episodes": run.episodes,
+        "loss_count": run.loss_count,
+        "wall_time": run.wall_time,
+        "episode": None if ep is None else {"seed": ep.seed, "latent": ep.latent},
+        "rngs": {k: g.bit_generator.state for k, g in run.rngs.items()},
+    }
+    arrays["meta"] = json_array(meta)
+    return arrays
+
+
+def save_checkpoint(run: Run, out: Path) -> None:
+    """Write ``checkpoint.npz`` atomically (io.write_npz)."""
+    write_npz(out / CHECKPOINT, run_to_arrays(run))
+    run.checkpoint_step = run.step
+
+
+def replay_episode(run: Run, env, arrays: dict, meta: dict) -> None:
+    """Rebuild the environment state of the episode in progress by replaying its actions (D-95).
+
+    Its latent, ``x_0`` and return so far are the saved ones (D-147); the
+    replay must reproduce ``x_0``, the last observations and ``x``.
+    """
+    if meta["episode"] is None:
+        run.episode = None
+        return
+    seed, actions = int(meta["episode"]["seed"]), arrays["episode/actions"]  # (T, N, A)
+    obs, x = env.reset(seed=seed)
+    x0 = np.asarray(x, dtype=run.config.algo.dtype)  # (X,)
+    for a in actions:  # D-95: the environment is deterministic given its reset seed
+        res = env.step(a)
+        obs, x = res.obs, res.x
+    same = np.array_equal(x0, arrays["episode/x0"]) and np.array_equal(obs, arrays["episode/obs"])
+    if not (same and np.array_equal(x, arrays["episode/x"])):
+        raise RuntimeError(
+            f"resume: replaying the current episode (reset seed {seed}, {len(actions)} actions) "
+            "did not reproduce the saved observations; the environment is not deterministic "
+            "given its seed, so this run cannot be resumed exactly"
+        )
+    latent, ret = int(meta["episode"]["latent"]), np.array(arrays["episode/return"])  # (N,)
+    run.episode = Episode(seed, np.asarray(obs), np.asarray(x), x0, latent, ret, list(actions))
+
+
+def _prefixed(arrays: dict, prefix: str) -> dict[str, np.ndarray]:
+    """The entries ``prefix/<name>`` of ``arrays``, keyed by ``<name>``."""
+    head = prefix + "/"
+    return {k[len(head) :]: v for k, v in arrays.items() if k.startswith(head)}
+
+
+def run_from_arrays(arrays: dict, config: RunConfig, env) -> Run:
+    """Inverse of :func:`run_to_arrays`, with the environment brought to the saved step."""
+    meta = from_json_array(arrays["meta"])
+    if meta["format"] != CHECKPOINT_FORMAT:
+        raise ValueError(f"checkpoint format {meta['format']}, expected {CHECKPOINT_FORMAT}")
+    dims = env_dims(env)
+    if list(meta["dims"]) != [dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim]:
+        raise ValueError(f"checkpoint dims {meta['dims']} differ from the environment's {dims}")
+    rngs = meta["rngs"]
+    run = Run(
+        config=config,
+        dims=dims,
+        state=algorithm_for(config.algo).state_from_arrays(
+            _prefixed(arrays, "state"), dims, config.algo
+        ),
+        buffer=ReplayBuffer.from_arrays(_prefixed(arrays, "buffer"), dims, config.algo.dtype),
+        rngs={k: generator_from_state(v, f"checkpoint rngs[{k!r}]") for k, v in rngs.items()},
+        step=int(meta["step"]),
+        episodes=int(meta["episodes"]),
+        loss_sums=np.array(arrays["loss_sums"], dtype=np.float64),
+        loss_count=int(meta["loss_count"]),
+        evals=[list(r) for r in arrays["evals"].tolist()],
+        wall_before=float(meta["wall_time"]),
+    )
+    replay_episode(run, env, arrays, meta)
+    run.checkpoint_step = run.step
+    return run
+
+
+def read_checkpoint(out_dir) -> tuple[dict[str, np.ndarray], RunConfig]:
+    """The arrays of ``out_dir/checkpoint.npz`` and the RunConfig saved in them."""
+    out = Path(out_dir)
+    if not (out / CHECKPOINT).is_file():
+        raise ValueError(f"no {CHECKPOINT} in {out}")
+    arrays = read_npz(out / CHECKPOINT)
+    return arrays, RunConfig.from_dict(from_json_array(arrays["meta"])["config"])
+
+
+def with_total_steps(config: RunConfig, total_steps: int | None) -> RunConfig:
+    """``config`` with ``total_steps`` replaced (validated), or unchanged for ``None``."""
+    if total_steps is None:
+        return config
+    if isinstance(total_steps, bool) or not isinstance(total_steps, int | np.integer):
+        raise ValueError(f"total_steps: expected an int, got {total_steps!r}")
+    train_cfg = dataclasses.replace(config.train, total_steps=int(total_steps))  # D-98
+    return RunConfig(config.algo, train_cfg)
+
+
+def write_config(run: Run, out: Path) -> None:
+    """``config.json``: the resolved RunConfig, the seed and the package version."""
+    doc = run.config.to_dict()
+    doc |= {"seed": run.config.train.seed, "version": vm3ac_ref.__version__}
+    write_json(out / CONFIG, doc)
+
+
+# ----------------------------------------------------------- saved policies
+@dataclass(frozen=True)
+class SavedPolicy:
+    """The policies of a checkpoint, for evaluation (no environment replay needed)."""
+
+    config: RunConfig
+    dims: Dims
+    state: TrainState
+    step: int
+    n_evals: int
+
+
+def load_policy(out_dir) -> SavedPolicy:
+    """Read ``out_dir/checkpoint.npz`` into a :class:`SavedPolicy`."""
+    arrays, config = read_checkpoint(out_dir)
+    meta = from_json_array(arrays["meta"])
+    dims = Dims(*(int(d) for d in meta["dims"]))
+    state = algorithm_for(config.algo).state_from_arrays(
+        _prefixed(arrays, "state"), dims, config.algo
+    )
+    return SavedPolicy(config, dims, state, int(meta["step"]), int(arrays["evals"].shape[0]))
