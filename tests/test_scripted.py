@@ -97,10 +97,33 @@ def test_on_predator_prey_the_chase_beats_zero_and_random(env):
     assert means["script"] > max(means["zero"], means["random"])
 
 
-def test_multiwalker_posture_hold_does_better_than_flailing():
+def test_multiwalker_gait_is_gymnasiums_bipedal_heuristic_for_every_walker():
     pytest.importorskip("Box2D", reason="multiwalker needs pettingzoo[sisl] (Box2D)")
-    means = {p: scripted.baseline("mw2", p, 2, seed=0).returns.mean() for p in scripted.POLICIES}
-    assert min(means["script"], means["zero"]) > means["random"]
+    from gymnasium.envs.box2d.bipedal_walker import BipedalWalkerHeuristics
+
+    env = make_array_env("mw3")
+    script = scripted.make_policy("script", env, None)
+    obs, x = env.reset(seed=11)
+    script.reset(obs, x)
+    oracles = [BipedalWalkerHeuristics() for _ in range(3)]
+    for h in oracles:
+        h.a = np.zeros(4)  # an instance's own array (the class's is shared)
+    a = script.act(obs)
+    assert np.array_equal(a, np.zeros((3, 4)))  # the demo loop's first action
+    done, steps = False, 0
+    while not done:
+        res = env.step(a)
+        obs, done, steps = res.obs, res.terminated or res.truncated, steps + 1
+        a = script.act(obs)
+        want = np.stack([h.step_heuristic(o) for h, o in zip(oracles, obs, strict=True)])
+        assert np.array_equal(a, want), steps
+    assert steps > 50
+
+
+def test_multiwalker_gait_beats_standing_still_which_beats_flailing():
+    pytest.importorskip("Box2D", reason="multiwalker needs pettingzoo[sisl] (Box2D)")
+    means = {p: scripted.baseline("mw2", p, 3, seed=0).returns.mean() for p in POLICIES}
+    assert means["script"] > means["zero"] > means["random"]
 
 
 def test_policy_and_environment_errors_name_the_choices():

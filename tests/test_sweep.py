@@ -139,6 +139,14 @@ def test_two_configurations_under_one_name_are_an_error(tmp_path):
         sweep.load_spec(write_spec(tmp_path, body))
 
 
+def test_resume_trusts_a_module_attr_environment_the_spec_names():
+    args = dict(out=Path("r"), aside=Path("a"), algo="ma-sac", seed=0, total_steps=100)
+    mpe = sweep.RunSpec("n", env="mpe2:simple_spread_v4", sets=(), env_sets=(), config={}, **args)
+    cn3 = sweep.RunSpec("n", env="cn3", sets=(), env_sets=(), config={}, **args)
+    assert mpe.resume_argv()[-1] == "--trust-env" and "--trust-env" not in cn3.resume_argv()
+    assert cn3.resume_argv() == ["train", "--resume", "r", "--steps", "100", "--quiet"]
+
+
 def test_select_keeps_the_runs_matching_a_glob(tmp_path):
     s = sweep.load_spec(write_spec(tmp_path, spec_body()))
     assert [r.name for r in sweep.select(s.runs, ["*/ma-sac/*"])] == [

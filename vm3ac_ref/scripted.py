@@ -27,10 +27,10 @@ The policies, every one a map from the observations ``o (N, O)`` to actions
     nearest present prey; with more, every predator chases the present prey
     nearest to the predators' centroid (so that C of them meet there), with
     the same PD force;
-  * multi-walker: no gait; each walker holds a fixed standing posture with a
-    PD torque on its four joints (hips at 0, knees at ``KNEE_HOLD``),
-    ``u = clip(K_JOINT (target - angle) - K_JOINT_D speed, -1, 1)``, so the
-    return measures standing still with the package, not walking.
+  * multi-walker: each walker runs, on its own observation and without
+    regard to the package or its neighbours, the hand-written gait of
+    gymnasium's ``BipedalWalkerHeuristics`` (a three-state machine of PD
+    targets on hips and knees), vectorized over walkers.
 """
 
 from __future__ import annotations
@@ -57,13 +57,11 @@ POLICIES = ("random", "zero", "script")
 # and the replication report): mean return +10.9 there, against +6.0 without repulsion.
 K_P, K_D = 3.0, 1.0
 SAFE_DISTANCE, K_REPEL = 0.34, 20.0
-# Multi-walker posture hold: knee angle (rad) and PD gains (torque per rad, per rad/s).
-KNEE_HOLD = 0.5
-K_JOINT, K_JOINT_D = 2.0, 0.2
-# Multi-walker observation entries (pettingzoo's multiwalker_base: hull angle, angular
-# velocity, vx, vy, then per leg: hip angle, hip speed, knee angle, knee speed, contact).
-MW_JOINT_ANGLES = np.array([4, 6, 9, 11])  # hip1, knee1, hip2, knee2
-MW_JOINT_SPEEDS = MW_JOINT_ANGLES + 1
+# Multi-walker gait: the constants of gymnasium's BipedalWalkerHeuristics (its SPEED, "will
+# fall forward on higher speed", and SUPPORT_KNEE_ANGLE).  Observation entries used: hull
+# angle 0, angular velocity 1, vx 2, vy 3, then per leg l (offset 5 l): hip angle 4, hip
+# speed 5, knee angle + 1 6, knee speed 7, ground contact 8 (pettingzoo's multiwalker_base).
+GAIT_SPEED, GAIT_SUPPORT_KNEE = 0.29, 0.1
 
 
 def evaluation_starts(seed: int, eval_seed: int, episodes: int, n_agents: int) -> np.ndarray:
@@ -176,18 +174,74 @@ class PredatorPreyScript:
 
 
 class MultiwalkerScript:
-    """Hold a standing posture: PD torques to hips 0 and knees ``KNEE_HOLD``."""
+    """Each walker on its own runs the hand-written gait of gymnasium's BipedalWalker.
+
+    The state machine of ``gymnasium.envs.box2d.bipedal_walker.BipedalWalkerHeuristics``
+    (stay on one leg, put the other down, push off; PD targets on hips and
+    knees, a hull-angle correction and a vertical-speed damping), vectorized
+    over walkers.  A multi-walker observation starts with the 24 entries of a
+    BipedalWalker observation (pettingzoo's ``multiwalker_base``), so the gait
+    reads them unchanged and ignores its neighbours and the package.  As in
+    the original, a target of exactly 0 counts as no target, and, as in its
+    demo loop, an episode's first action is 0 and the gait starts from the
+    observation after it (started from the reset observation instead, the
+    walkers fall within about 150 steps: mean return +4.7 against +53.3 on 8
+    episodes of mw3, root seed 1).
+    """
+
+    STAY_ON_ONE_LEG, PUT_OTHER_DOWN, PUSH_OFF = 1, 2, 3
 
     def __init__(self, env: MultiwalkerEnv):
-        self.target = np.array([0.0, KNEE_HOLD, 0.0, KNEE_HOLD])  # (4,) hip1, knee1, hip2, knee2
+        self.n = len(env.possible_agents)
+        self.reset(None, None)
 
-    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
-        """Nothing to remember."""
+    def reset(self, obs: np.ndarray | None, x: np.ndarray | None) -> None:
+        """Every walker stands on leg 1 with leg 0 moving; the next action is the first (0)."""
+        self.state = np.full(self.n, self.STAY_ON_ONE_LEG)  # (N,)
+        self.moving = np.zeros(self.n, dtype=np.int64)  # (N,) the moving leg, 0 or 1
+        self.knee = np.full(self.n, GAIT_SUPPORT_KNEE)  # (N,) supporting knee angle
+        self.started = False
+
+    def _advance(self, s: np.ndarray, hip: np.ndarray, knee: np.ndarray) -> None:
+        """The three states in order (a step may pass several); targets into ``hip, knee``."""
+        rows, mv = np.arange(self.n), self.moving
+        sp = 1 - mv  # (N,) the supporting leg
+        vx = s[:, 2]  # (N,)
+        m = self.state == self.STAY_ON_ONE_LEG
+        hip[rows[m], mv[m]], knee[rows[m], mv[m]] = 1.1, -0.6
+        self.knee = np.where(m, self.knee + 0.03 + 0.03 * (vx > GAIT_SPEED), self.knee)
+        self.knee = np.where(m, np.minimum(self.knee, GAIT_SUPPORT_KNEE), self.knee)
+        knee[rows[m], sp[m]] = self.knee[m]
+        self.state[m & (s[rows, 4 + 5 * sp] < 0.10)] = self.PUT_OTHER_DOWN  # support behind
+        m = self.state == self.PUT_OTHER_DOWN
+        hip[rows[m], mv[m]], knee[rows[m], mv[m]] = 0.1, GAIT_SUPPORT_KNEE
+        knee[rows[m], sp[m]] = self.knee[m]
+        down = m & (s[rows, 8 + 5 * mv] != 0)  # the moving leg touches the ground
+        self.state[down] = self.PUSH_OFF
+        self.knee = np.where(down, np.minimum(s[rows, 6 + 5 * mv], GAIT_SUPPORT_KNEE), self.knee)
+        m = self.state == self.PUSH_OFF
+        knee[rows[m], mv[m]], knee[rows[m], sp[m]] = self.knee[m], 1.0
+        done = m & ((s[rows, 6 + 5 * sp] > 0.88) | (vx > 1.2 * GAIT_SPEED))
+        self.state[done] = self.STAY_ON_ONE_LEG
+        self.moving = np.where(done, 1 - mv, mv)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """``(N, 4)`` joint torques."""
-        angle, speed = obs[:, MW_JOINT_ANGLES], obs[:, MW_JOINT_SPEEDS]  # (N, 4) each
-        return np.clip(K_JOINT * (self.target - angle) - K_JOINT_D * speed, -1.0, 1.0)
+        """``(N, 4)`` torques (hip 0, knee 0, hip 1, knee 1) of every walker's own gait."""
+        s = obs  # (N, 31)
+        if not self.started:  # the demo loop's first action
+            self.started = True
+            return np.zeros((self.n, 4))
+        hip, knee = np.full((self.n, 2), np.nan), np.full((self.n, 2), np.nan)  # (N, 2) each
+        self._advance(s, hip, knee)
+        legs = np.array([0, 5])  # (2,) offsets of leg 0 and leg 1 in the observation
+        hip_on = np.isfinite(hip) & (hip != 0)  # (N, 2)
+        knee_on = np.isfinite(knee) & (knee != 0)  # (N, 2)
+        hip_todo = np.where(hip_on, 0.9 * (hip - s[:, 4 + legs]) - 0.25 * s[:, 5 + legs], 0.0)
+        knee_todo = np.where(knee_on, 4.0 * (knee - s[:, 6 + legs]) - 0.25 * s[:, 7 + legs], 0.0)
+        hip_todo = hip_todo - (0.9 * (0 - s[:, :1]) - 1.5 * s[:, 1:2])  # keep the hull level
+        knee_todo = knee_todo - 15.0 * s[:, 3:4]  # damp the vertical speed
+        a = np.stack([hip_todo[:, 0], knee_todo[:, 0], hip_todo[:, 1], knee_todo[:, 1]], axis=1)
+        return np.clip(0.5 * a, -1.0, 1.0)  # (N, 4)
 
 
 def scripts() -> tuple:

@@ -152,8 +152,13 @@ class RunSpec:
         return argv
 
     def resume_argv(self) -> list[str]:
-        """Arguments of ``vm3ac train --resume`` up to this spec's ``total_steps``."""
-        return ["train", "--resume", str(self.out), "--steps", str(self.total_steps), "--quiet"]
+        """Arguments of ``vm3ac train --resume`` up to this spec's ``total_steps``.
+
+        A ``module:attr`` environment is imported on resume only when trusted
+        (D-183); the spec names it, as ``--env`` did when the run started.
+        """
+        argv = ["train", "--resume", str(self.out), "--steps", str(self.total_steps), "--quiet"]
+        return argv + ["--trust-env"] * (":" in self.env)
 
 
 def _as_list(value, key: str) -> list:
