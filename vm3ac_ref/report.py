@@ -476,9 +476,14 @@ def add_subparser(sub) -> None:
     r = sub.add_parser("report", help="curves and final-return tables with 95%% intervals")
     r.add_argument("inputs", nargs="+", help="run directories, folders of runs, sweep .toml files")
     r.add_argument("--out", required=True, help="directory for report.md and the figures")
-    r.add_argument("--action", choices=tuple(ACTION_COLUMNS), default="configured")
+    r.add_argument(
+        "--action",
+        choices=tuple(ACTION_COLUMNS),
+        default="configured",
+        help="which evaluation return: the run's eval_action (default), mean or sampled action",
+    )
     r.add_argument("--baselines", help="JSON lines from vm3ac baseline, added per environment")
-    r.add_argument("--no-figures", action="store_true", dest="no_figures")
+    r.add_argument("--no-figures", action="store_true", dest="no_figures", help="tables only")
 
 
 def cmd_report(args: argparse.Namespace) -> int:

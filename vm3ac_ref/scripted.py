@@ -343,11 +343,21 @@ def add_subparser(sub) -> None:
     """``vm3ac baseline --env ENV [--policy ...] [--episodes M] [--seed S] [--eval-seed E]``."""
     b = sub.add_parser("baseline", help="returns of scripted reference policies")
     b.add_argument("--env", required=True, help="environment (cn3, pp2, ..., or a registry name)")
-    b.add_argument("--policy", nargs="+", choices=POLICIES, default=list(POLICIES))
+    b.add_argument(
+        "--policy", nargs="+", choices=POLICIES, default=list(POLICIES), help="default: all three"
+    )
     b.add_argument("--episodes", type=int, default=10, help="episodes (default 10)")
     b.add_argument("--seed", type=int, default=0, help="root seed whose evaluation starts to use")
-    b.add_argument("--eval-seed", type=int, default=0, dest="eval_seed")
-    b.add_argument("--env-set", nargs="+", action="extend", default=[], dest="env_set")
+    b.add_argument("--eval-seed", type=int, default=0, dest="eval_seed", help="default 0")
+    b.add_argument(
+        "--env-set",
+        nargs="+",
+        action="extend",
+        default=[],
+        dest="env_set",
+        metavar="NAME=VALUE",
+        help="an environment constructor argument, as for vm3ac train",
+    )
 
 
 def cmd_baseline(args: argparse.Namespace) -> int:

@@ -625,7 +625,12 @@ def add_subparser(sub) -> None:
     s = sub.add_parser("sweep", help="run a grid of training runs from a TOML file")
     s.add_argument("spec", help="the sweep's TOML file")
     s.add_argument("--jobs", type=int, help="runs at once (default: the number of cores)")
-    s.add_argument("--backend", choices=("local", "ray"), default="local")
+    s.add_argument(
+        "--backend",
+        choices=("local", "ray"),
+        default="local",
+        help="a local pool of processes (default) or Ray tasks of one CPU each",
+    )
     s.add_argument("--ray-address", dest="ray_address", help="ray.init(address=...)")
     s.add_argument("--dry-run", action="store_true", help="list the runs and what would happen")
     s.add_argument("--only", nargs="+", metavar="GLOB", help="only runs whose name matches")
