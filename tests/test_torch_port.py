@@ -4,9 +4,9 @@ The port is an independent implementation (autograd, ``torch.optim.Adam``,
 loops over ordered pairs) written from the paper and docs/golden-format.md;
 it reads only the reference's inputs and writes its own trace.  Evidence:
 ``golden.compare_traces`` passes in float64 at the default tolerance and at
-one a hundred times tighter, and in float32 at the documented looser one;
-the port's two injectable mistakes are named at the first tensor they
-change, and every tensor the mistake cannot reach still matches.
+one a hundred times tighter, and in float32 at the documented one (D-189);
+the port's injectable mistakes are named at the first tensor they change
+(in float32 too), and every tensor the mistake cannot reach still matches.
 
 torch is optional (the package never imports it): this module is skipped
 where torch is missing; CI installs the CPU build so it runs there.
@@ -121,6 +121,21 @@ def test_log_shortcut_is_named_at_log_pi(tmp_path, ref64):
     step0 = {c.kind: c for c in cmp.checks if c.step == 0}
     assert all(step0[k].ok for k in ("actor/mu", "actor/log_std", "actor/u", "actor/actions"))
     assert "FIRST TENSOR BEYOND TOLERANCE: update/0/actor/log_pi" in golden.format_report(cmp)
+
+
+def test_float32_port_mistakes_fail_at_the_tightened_tolerance(tmp_path):
+    """D-189: in float32 the log-det shortcut is named at log pi, and Polyak before Adam
+    (one step) at the first target tensor; the correct float32 port passes (above)."""
+    ref = _reference(tmp_path, dtype="float32")
+    cmp = _compare(ref, tmp_path, "short", bugs=["log-shortcut"])
+    assert cmp.exit_status == golden.EXIT_MISMATCH and cmp.first.name == "update/0/actor/log_pi"
+    config = resolve_config("cn3", "vm3ac", SMALL | {"dtype": "float32"})
+    golden.write_trace(golden.export_update_trace(config, DIMS, 1), tmp_path / "one")
+    cand = port.run_port(tmp_path / "one", tmp_path / "polyak", bugs=["polyak-before-adam"])
+    cmp = golden.compare_traces(tmp_path / "one", cand)
+    assert cmp.exit_status == golden.EXIT_MISMATCH
+    assert cmp.first.name == "update/0/after/target/v/W0"
+    assert all(c.ok for c in cmp.checks if "/after/target/" not in c.name)
 
 
 def test_unknown_bug_is_refused(ref64):

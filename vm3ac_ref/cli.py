@@ -43,7 +43,6 @@ import sys
 
 from vm3ac_ref.algorithms import ALGOS, resolve_config
 from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES, RETURN_UNIT
-from vm3ac_ref.golden import add_golden_subparser, cmd_golden
 from vm3ac_ref.report import add_subparser as add_report_subparser
 from vm3ac_ref.report import cmd_report
 from vm3ac_ref.scripted import add_subparser as add_baseline_subparser
@@ -208,6 +207,89 @@ def cmd_plot(args) -> int:
         print(f"vm3ac plot: error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     return 0
+
+
+# ----------------------------------------------------------------- golden
+def add_golden_subparser(subparsers) -> argparse.ArgumentParser:
+    """``vm3ac golden export | compare`` (vm3ac_ref.golden, docs/golden-format.md)."""
+    from vm3ac_ref.golden.export import STEPS
+
+    g = subparsers.add_parser("golden", help="export / compare golden traces of update steps")
+    sub = g.add_subparsers(dest="golden_command", required=True)
+    e = sub.add_parser("export", help="write STEM.npz and STEM.json")
+    e.add_argument("--out", required=True, help="trace stem (writes STEM.npz and STEM.json)")
+    e.add_argument("--env", default="cn3", help="environment / preset (default cn3)")
+    e.add_argument("--algo", choices=ALGOS, default="vm3ac")
+    e.add_argument("--seed", type=int, default=0, help="root seed (default 0)")
+    e.add_argument("--mode", choices=("update", "train"), default="update")
+    e.add_argument("--steps", type=int, help=f"K gradient steps, update mode (default {STEPS})")
+    e.add_argument("--env-steps", type=int, dest="env_steps", help="environment steps, train mode")
+    e.add_argument("--dtype", choices=("float64", "float32"), help="default float64")
+    e.add_argument("--set", nargs="+", action="extend", metavar="FIELD=VALUE", default=[])
+    c = sub.add_parser("compare", help="compare CANDIDATE with REFERENCE; exit 0 iff all match")
+    c.add_argument("reference", help="reference trace (STEM, STEM.npz or STEM.json)")
+    c.add_argument("candidate", help="candidate trace (its .npz; a manifest is optional)")
+    c.add_argument("--tol", nargs="+", action="extend", default=[], metavar="PATTERN=RTOL,ATOL",
+                   help="tolerance for a dtype (float32=1e-3,1e-5) or a kind glob")  # fmt: skip
+    c.add_argument("--select", nargs="+", action="extend", default=[], metavar="GLOB",
+                   help="compare only tensors whose name matches (e.g. 'update/*')")  # fmt: skip
+    c.add_argument("--verbose", action="store_true", help="the whole report also on PASS")
+    return g
+
+
+def golden_command_line(args) -> str:
+    """The export command in canonical form (no ``--out``): the manifest's provenance."""
+    parts = ["vm3ac golden export", f"--env {args.env}", f"--algo {args.algo}"]
+    parts += [f"--seed {args.seed}", f"--mode {args.mode}"]
+    parts.append(
+        f"--env-steps {args.env_steps}" if args.mode == "train" else f"--steps {args.steps}"
+    )
+    parts += [f"--dtype {args.dtype}"] if args.dtype else []
+    parts += ["--set " + " ".join(args.set)] if args.set else []
+    return " ".join(parts)
+
+
+def cmd_golden_export(args) -> int:
+    """``vm3ac golden export``: resolve the configuration, export, write, print the paths."""
+    from vm3ac_ref import train
+    from vm3ac_ref.golden import export, format
+
+    overrides = {"dtype": "float64"} | parse_sets(args.set) | {"seed": args.seed}
+    overrides |= {"dtype": args.dtype} if args.dtype else {}
+    config = resolve_config(args.env, args.algo, overrides)
+    if args.mode == "train":
+        if args.env_steps is None or args.steps is not None:
+            raise ValueError("golden export --mode train: give --env-steps (not --steps)")
+        command = golden_command_line(args)
+        trace, _ = export.export_training_trace(config, args.env_steps, command=command)
+    else:
+        if args.env_steps is not None:
+            raise ValueError("golden export: --env-steps belongs to --mode train")
+        args.steps = export.STEPS if args.steps is None else args.steps
+        train.check_env_name(config.train.env)
+        env = train.default_env_factory(config)
+        dims = train.env_dims(env)
+        env.close()
+        trace = export.export_update_trace(config, dims, args.steps, golden_command_line(args))
+    npz, js = format.write_trace(trace, args.out)
+    print(f"wrote {npz} and {js}: {len(trace.tensors)} tensors, {trace.meta['steps']} updates")
+    return format.EXIT_OK
+
+
+def cmd_golden_compare(args) -> int:
+    """``vm3ac golden compare``: one line on PASS (``--verbose``: the report), the status."""
+    from vm3ac_ref.golden.compare import compare_traces, format_report, parse_tol
+
+    cmp = compare_traces(args.reference, args.candidate, parse_tol(args.tol), args.select)
+    print(format_report(cmp, verbose=args.verbose))
+    return cmp.exit_status
+
+
+def cmd_golden(args) -> int:
+    """``vm3ac golden export | compare`` (D-133: 0 match, 1 mismatch, 2 error)."""
+    if args.golden_command == "export":
+        return cmd_golden_export(args)
+    return cmd_golden_compare(args)
 
 
 def main(argv: list[str] | None = None) -> int:

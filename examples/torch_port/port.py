@@ -9,12 +9,14 @@ minibatches, noise) are read from its trace, and this port writes its own
 trace with the same tensor names::
 
     python examples/torch_port/port.py REFERENCE --out CANDIDATE [--reload]
-        [--bug missing-stop-grad|log-shortcut]
+        [--bug missing-stop-grad|log-shortcut|polyak-before-adam]
     vm3ac golden compare REFERENCE CANDIDATE
 
 ``--bug`` injects a known mistake (for the conformance tests):
 ``missing-stop-grad`` lets term (a) of eq:qxiiij carry gradient;
-``log-shortcut`` uses log(1 - a^2 + 1e-6) for the tanh log-determinant.
+``log-shortcut`` uses log(1 - a^2 + 1e-6) for the tanh log-determinant;
+``polyak-before-adam`` averages the target with the value nets before
+their Adam step instead of after it.
 ``--reload`` starts every step from the reference's ``before/*`` tensors
 instead of chaining the port's own updates (localises a mistake to one step).
 """
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-BUGS = ("missing-stop-grad", "log-shortcut")
+BUGS = ("missing-stop-grad", "log-shortcut", "polyak-before-adam")
 BATCH_FIELDS = ("x", "obs", "actions", "rewards", "x_next", "obs_next", "terminated")
 NOISE_FIELDS = ("z", "eps", "z_extra")
 
@@ -261,9 +263,12 @@ class Port:
             for p, g in zip(ps, gs, strict=True):
                 p.grad = torch.zeros_like(p) if g is None else g
             grads[buf] = dict(zip(self.params[buf], [p.grad for p in ps], strict=True))
+        per_step = self.cfg["target_update"] == "per_step"
+        if per_step and "polyak-before-adam" in self.bugs:
+            self.polyak()
         for buf in ("actor", "critic"):
             self.opt[buf].step()
-        if self.cfg["target_update"] == "per_step":
+        if per_step and "polyak-before-adam" not in self.bugs:
             self.polyak()
         if not record:
             return {}
