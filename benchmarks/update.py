@@ -5,7 +5,8 @@ else the constants below) and dtype, at batch B = 128 with the paper's
 networks (two hidden layers of 128, Appendix E), with ONE BLAS thread
 (``threadpoolctl.threadpool_limits(1)``, design.md):
 
-* ``updates/s``: median over ``--repeats`` timed calls of ``update.update_step``;
+* ``updates/s``: median over ``--repeats`` timed calls of ``update.update_step``
+  (CPU time of the process, ``time.process_time``: the machine may be shared);
 * ``MFLOP``: the step's matrix-product FLOPs, counted exactly by wrapping
   ``np.matmul`` during one step (``2 m k n`` per product, batch included;
   the elementwise work is not counted);
@@ -21,12 +22,12 @@ networks (two hidden layers of 128, Appendix E), with ONE BLAS thread
                                 [--allocator both|default|tuned]
 
 ``alloc`` (D-154): ``default`` is glibc as it comes; ``tuned`` is
-``vm3ac_ref.train.tune_allocator`` (D-152, what ``VM3AC_TUNE_MALLOC=1`` does
+``vm3ac_ref._malloc.tune_allocator`` (D-152, what ``VM3AC_TUNE_MALLOC=1`` does
 for training), which stops the allocator from returning freed memory to the
 OS, so fresh arrays do not page-fault.  The allocator setting is
 process-wide and cannot be undone, so ``both`` (the default) measures
-``default`` here and ``tuned`` in a child process.  The target of issue 5
-is a fraction >= 0.6 for cn3 float32.
+``default`` here and ``tuned`` in a child process.  The target of issue 14
+is a fraction >= 0.6 for cn3 float32 with the default allocator.
 """
 
 from __future__ import annotations
@@ -40,17 +41,17 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from vm3ac_ref._malloc import tune_allocator
 from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.optim import AdamConfig, adam_step
-from vm3ac_ref.train import tune_allocator
 from vm3ac_ref.update import compute_gradients, init_state, sample_noise, update_step
 
 #: Fallback (N, O, A, X) when the environments cannot be built: cn3 = our
 #: cooperative navigation with 3 agents and 3 landmarks (x = its state),
 #: mw3 = pettingzoo sisl multiwalker with 3 walkers (x = all observations).
-FALLBACK_DIMS = {"cn3": (3, 14, 2, 18), "mw3": (3, 31, 4, 93)}
-TARGET_FRACTION = 0.6  # issue 5: cn3, float32, B = 128
+FALLBACK_DIMS = {"cn3": (3, 14, 2, 18), "pp3": (3, 54, 2, 29), "mw3": (3, 31, 4, 93)}
+TARGET_FRACTION = 0.6  # issue 14: cn3, float32, B = 128, default allocator
 REF_SIZE = 128  # the (N, 128, 128) reference product
 
 
@@ -100,13 +101,18 @@ def matmul_record(step) -> list[tuple[tuple, tuple, int]]:
     return record
 
 
+# CPU time of this process (one BLAS thread): on a shared machine, wall time also counts
+# the time spent waiting for a core; on an idle one the two agree.
+CLOCK = time.process_time
+
+
 def median_seconds(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` over ``repeats`` calls."""
+    """Median CPU time of ``fn()`` over ``repeats`` calls."""
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = CLOCK()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(CLOCK() - start)
     return statistics.median(times)
 
 
@@ -170,7 +176,9 @@ def format_row(r: dict, alloc: str) -> str:
 def main(argv=None) -> None:
     """Parse the arguments, print one row per (environment, dtype)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--envs", nargs="+", default=["cn3", "mw3"], choices=sorted(FALLBACK_DIMS))
+    parser.add_argument(
+        "--envs", nargs="+", default=["cn3", "pp3", "mw3"], choices=sorted(FALLBACK_DIMS)
+    )
     parser.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     parser.add_argument("--batch", type=int, default=128)
     parser.add_argument("--repeats", type=int, default=40)
@@ -197,7 +205,7 @@ def main(argv=None) -> None:
         child += ["--batch", str(args.batch), "--repeats", str(args.repeats)]
         subprocess.run(child, check=True)
     if not args.no_header:
-        print(f"target: fraction >= {TARGET_FRACTION} for cn3 float32 at batch 128 (issue 5)")
+        print(f"target: fraction >= {TARGET_FRACTION} for cn3 float32 at batch 128 (issue 14)")
 
 
 if __name__ == "__main__":

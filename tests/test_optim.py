@@ -268,3 +268,17 @@ def test_polyak_with_one_temporary_is_bitwise_the_plain_expression(seed, dtype, 
     want = tau * source + (1.0 - tau) * target  # (P,)
     got = polyak_update(target, source, tau)
     assert got.dtype == want.dtype and got.tobytes() == want.tobytes()
+
+
+def test_adam_update_outputs_survive_later_calls_of_its_reused_work_arrays():
+    """The work arrays are reused across calls; what a call returned is never overwritten."""
+    from vm3ac_ref.optim import adam_update
+
+    rng = np.random.default_rng(9)
+    theta, g = rng.standard_normal(300), rng.standard_normal(300)  # (P,)
+    first, first_state = adam_update(theta, g, adam_init(theta), AdamConfig())
+    kept = [first.copy(), first_state.m.copy(), first_state.v.copy()]
+    adam_update(-theta, 3 * g, first_state, AdamConfig(lr=0.1))
+    adam_update(theta[:7], g[:7], adam_init(theta[:7]), AdamConfig())
+    for got, want in zip((first, first_state.m, first_state.v), kept, strict=True):
+        np.testing.assert_array_equal(got, want)

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vm3ac_ref.flat import FlatParams
-from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_step, polyak_update
+from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_update, polyak_update
 
 
 @dataclass(frozen=True)
@@ -115,7 +115,10 @@ def adam_steps(
     adam_cfg = AdamConfig(lr=lr)
     params, adam = dict(state.params), dict(state.adam)
     for k in optimizers:  # the optimizers, not agents
-        new_flat, adam[k] = adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
+        # inputs validated by the caller: layouts (check_state), finite gradients (D-74)
+        new_flat, adam[k] = adam_update(
+            state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg
+        )
         params[k] = state.params[k].with_flat(new_flat)
     return TrainState(params, state.target, adam, state.n_updates + int(count))
 

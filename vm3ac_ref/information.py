@@ -72,17 +72,20 @@ def log_q_pair_means(cache, n_agents: int) -> np.ndarray:
     return mu.reshape(n_agents, n_agents - 1, -1, mu.shape[-1])
 
 
-def log_q_pairs_backward(d_lam: np.ndarray, cache) -> tuple[dict[str, np.ndarray], np.ndarray]:
+def log_q_pairs_backward(
+    d_lam: np.ndarray, cache, out=None
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Gradients of :func:`log_q_pairs` w.r.t. xi and ``a_in``; ``a_tgt`` is a constant.
 
     ``dlog q/dmu = (a^j - mu) / sigma_q^2`` (notes G6), then back through the
     tanh MLP; the ``a^i`` rows of the input gradient are summed over partners.
-    Shapes: ``d_lam (N, N-1, B)`` -> ``(grads of q_xi, d_a_in (N, B, A))``.
+    Shapes: ``d_lam (N, N-1, B)`` -> ``(grads of q_xi, d_a_in (N, B, A))``;
+    ``out``: views to write the gradients into (``mlp_backward_partial``).
     """
     mlp_cache, tgt, mu, sigma_q, rows = cache
     n, m, b = d_lam.shape
     _, d_mu = gaussian_log_q_backward(d_lam.reshape(n, m * b), tgt, mu, sigma_q)  # (N, M B, A)
-    d_x, grads = mlp_backward_partial(d_mu, mlp_cache, rows, True)  # d_x (N, (N-1) B, A)
+    d_x, grads = mlp_backward_partial(d_mu, mlp_cache, rows, True, out)  # d_x (N, (N-1) B, A)
     d_a_in = d_x.reshape(n, m, b, -1).sum(axis=1)  # (N, B, A)
     return grads, d_a_in
 

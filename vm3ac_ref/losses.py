@@ -32,7 +32,6 @@ from vm3ac_ref.information import (
 from vm3ac_ref.networks import (
     action_columns,
     actor_q_input,
-    agent_slice,
     latent_stack,
     policy_backward,
     policy_forward,
@@ -40,7 +39,7 @@ from vm3ac_ref.networks import (
     scalar_forward,
     stack_input,
 )
-from vm3ac_ref.nn import mlp_backward_partial
+from vm3ac_ref.nn import cache_rows, mlp_backward_partial
 from vm3ac_ref.records import ActorConstants, ActorRecord
 
 
@@ -59,19 +58,20 @@ def value_target(
 
 
 def value_loss(
-    v: Mapping[str, np.ndarray], v_in: np.ndarray, v_hat: np.ndarray
+    v: Mapping[str, np.ndarray], v_in: np.ndarray, v_hat: np.ndarray, out=None
 ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """eq:practical_value (Sec. 4.1): ``L_V(psi^i) = (1/B) sum_b (V_psi^i(x_b) - V_hat^i_b)^2 / 2``.
 
     ``v``: the stacked value nets (``critic.group("v")``); ``v_in``: ``x (B, X)``
     shared, or ``o (N, B, O)`` for I-SAC; ``v_hat (N, B)`` is a constant (notes G10).
-    Returns ``(loss (N,), grads of v, values V^i(x_b) (N, B))``.
+    Returns ``(loss (N,), grads of v, values V^i(x_b) (N, B))``; ``out``: views
+    (``critic.group("v")`` of a gradient buffer) the gradients are written into.
     """
     n, b = v_hat.shape
     values, cache = scalar_forward(v, stack_input(v_in, n))  # (N, B)
     resid = values - v_hat  # (N, B)
     loss = 0.5 * np.mean(resid * resid, axis=1)  # (N,)
-    _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True)
+    _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True, out)
     return loss, grads, values
 
 
@@ -89,7 +89,7 @@ def critic_target(
 
 
 def critic_loss(
-    q: Mapping[str, np.ndarray], q_in: np.ndarray, q_hat: np.ndarray
+    q: Mapping[str, np.ndarray], q_in: np.ndarray, q_hat: np.ndarray, out=None
 ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray]:
     """eq:loss_critic1 (Sec. 4.1), both critics: ``L_Q(theta^{i,k}) = mean_b (Q - Q_hat)^2 / 2``.
 
@@ -97,13 +97,13 @@ def critic_loss(
     ``(k-1) N + i``); ``q_in``: ``[x, a]`` with buffer actions, ``(B, X + N A)``
     shared or ``(N, B, O + A)`` for I-SAC; ``q_hat (N, B)`` a constant (notes G11).
     Returns ``(loss (2, N), grads of q, values (2, N, B))``, ``values[k-1, i]
-    = Q^{i,k}(x_b, a_b)``.
+    = Q^{i,k}(x_b, a_b)``; ``out``: views the gradients are written into.
     """
     n, b = q_hat.shape
     values, cache = scalar_forward(q, stack_input(q_in, 2 * n))  # (2N, B)
     resid = values - np.concatenate([q_hat, q_hat], axis=0)  # (2N, B)
     loss = 0.5 * np.mean(resid * resid, axis=1).reshape(2, n)  # (2, N)
-    _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True)
+    _, grads = mlp_backward_partial((resid / b)[..., None], cache, None, True, out)
     return loss, grads, values.reshape(2, n, b)
 
 
@@ -130,13 +130,16 @@ def sample_actions(policy: Mapping[str, np.ndarray], obs: np.ndarray, noise: Noi
     return a, log_pi, (p_cache, e_cache, (mu4, ls4, u))
 
 
-def sample_actions_backward(d_a: np.ndarray, d_logp: np.ndarray, cache) -> dict[str, np.ndarray]:
-    """Policy gradients of :func:`sample_actions` from ``d_a (N, B, A)`` and ``d_logp (N, B)``."""
+def sample_actions_backward(d_a: np.ndarray, d_logp: np.ndarray, cache, out=None):
+    """Policy gradients of :func:`sample_actions` from ``d_a (N, B, A)`` and ``d_logp (N, B)``.
+
+    ``out``: views the gradients are written into (``policy_backward``).
+    """
     p_cache, e_cache, _ = cache
     d_mu4, d_ls4 = log_pi_backward(d_a, d_logp, e_cache)  # (N, L, B, A)
     n, n_lat, b, a_dim = d_mu4.shape
     shape = (n, n_lat * b, a_dim)
-    return policy_backward(d_mu4.reshape(shape), d_ls4.reshape(shape), p_cache)
+    return policy_backward(d_mu4.reshape(shape), d_ls4.reshape(shape), p_cache, out)
 
 
 def _actor_forward(actor: FlatParams, critic: FlatParams, obs, x, noise, cfg, dims, const):
@@ -146,8 +149,9 @@ def _actor_forward(actor: FlatParams, critic: FlatParams, obs, x, noise, cfg, di
     a_sg = a if const is None else const.a_sg  # notes 1.5 item 5: same-z samples, sg
     q_all = critic.group("q")
     inp = actor_q_input(x, obs, a, a_sg, cfg.centralized)  # (N, B, I)
-    q1, c1 = scalar_forward(agent_slice(q_all, slice(0, n)), inp)  # (N, B)
-    q2, c2 = scalar_forward(agent_slice(q_all, slice(n, 2 * n)), inp)  # (N, B)
+    q12, c12 = scalar_forward(q_all, np.concatenate([inp, inp]))  # (2N, B): both critics at once
+    q1, q2 = q12[:n], q12[n:]  # (N, B) each
+    c1, c2 = cache_rows(c12, slice(0, n)), cache_rows(c12, slice(n, 2 * n))
     lam = np.zeros((n, n - 1, a.shape[1]), a.dtype)  # (N, N-1, B)
     q_cache, qxi_mean = None, None
     if cfg.uses_mi:
@@ -163,10 +167,11 @@ def _actor_forward(actor: FlatParams, critic: FlatParams, obs, x, noise, cfg, di
     return per_b.mean(axis=1), aux, (s_cache, c1, c2, q_cache)
 
 
-def _actor_backward(
-    aux: ActorRecord, caches, cfg: VM3ACConfig, dims: Dims
-) -> dict[str, np.ndarray]:
-    """Gradients of eq:loss_actor_va w.r.t. phi^i (policy) and xi^i (q_xi), term (b) only."""
+def _actor_backward(aux: ActorRecord, caches, cfg: VM3ACConfig, dims: Dims, out=None):
+    """Gradients of eq:loss_actor_va w.r.t. phi^i (policy) and xi^i (q_xi), term (b) only.
+
+    ``out``: a gradient buffer of the actor layout to write them into, or None.
+    """
     s_cache, c1, c2, q_cache = caches
     n, b = aux.log_pi.shape
     cols = action_columns(dims, cfg.centralized)  # (N, A)
@@ -182,11 +187,11 @@ def _actor_backward(
     if cfg.uses_mi:
         c = cfg.mi_coefficient(n)
         d_lam = np.full(aux.lam.shape, -c / b, dtype=aux.lam.dtype)  # (N, N-1, B)
-        g_qxi, d_a_in = log_q_pairs_backward(d_lam, q_cache)
+        g_qxi, d_a_in = log_q_pairs_backward(d_lam, q_cache, out and out.group("qxi"))
         d_a = d_a + d_a_in
         grads.update({f"qxi/{k}": v for k, v in g_qxi.items()})
     d_logp = np.full((n, b), cfg.temperature / b, dtype=aux.log_pi.dtype)  # (N, B)
-    g_pol = sample_actions_backward(d_a, d_logp, s_cache)
+    g_pol = sample_actions_backward(d_a, d_logp, s_cache, out and out.group("policy"))
     grads.update({f"policy/{k}": v for k, v in g_pol.items()})
     return grads
 
@@ -200,6 +205,7 @@ def actor_loss(
     cfg: VM3ACConfig,
     dims: Dims,
     const: ActorConstants | None = None,
+    out: FlatParams | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray], ActorRecord]:
     """eq:loss_actor_va with eq:qxiiij (Sec. 4.1), minimised jointly over (phi^i, xi^i).
 
@@ -214,7 +220,8 @@ def actor_loss(
     gradients are, notes G7-G8).
     Shapes: ``obs (N, B, O)``, ``x (B, X)`` -> ``(loss (N,), grads, aux)``;
     ``grads`` is keyed ``"policy/W0", ..., "qxi/W0", ...`` like the actor buffer;
-    ``aux`` is the :class:`ActorRecord` of the pass.
+    ``aux`` is the :class:`ActorRecord` of the pass.  ``out``: a buffer of the
+    actor layout the gradients are written into (the update's gradient buffer).
     """
     loss, aux, caches = _actor_forward(actor, critic, obs, x, noise, cfg, dims, const)
-    return loss, _actor_backward(aux, caches, cfg, dims), aux
+    return loss, _actor_backward(aux, caches, cfg, dims, out), aux

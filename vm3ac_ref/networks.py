@@ -149,12 +149,17 @@ def policy_forward(policy: Mapping[str, np.ndarray], inp: np.ndarray, cfg: VM3AC
     return mu, log_std, (mlp_cache, clamp_cache)
 
 
-def policy_backward(d_mu: np.ndarray, d_log_std: np.ndarray, cache) -> dict[str, np.ndarray]:
-    """Parameter gradients of :func:`policy_forward` given ``d_mu, d_log_std (N, M, A)``."""
+def policy_backward(
+    d_mu: np.ndarray, d_log_std: np.ndarray, cache, out=None
+) -> dict[str, np.ndarray]:
+    """Parameter gradients of :func:`policy_forward` given ``d_mu, d_log_std (N, M, A)``.
+
+    ``out``: views to write them into (see :func:`vm3ac_ref.nn.mlp_backward_partial`).
+    """
     mlp_cache, clamp_cache = cache
     d_raw = clamp_log_std_backward(d_log_std, clamp_cache)  # (N, M, A)
     d_out = np.concatenate([d_mu, d_raw], axis=-1)  # (N, M, 2A)
-    return mlp_backward_partial(d_out, mlp_cache, None, True)[1]
+    return mlp_backward_partial(d_out, mlp_cache, None, True, out)[1]
 
 
 # -------------------------------------------------------------------- critics

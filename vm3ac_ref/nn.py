@@ -147,14 +147,20 @@ def mlp_apply(
 
 
 def mlp_backward_partial(
-    dy: np.ndarray, cache: tuple, input_rows: np.ndarray | None = None, param_grads: bool = True
+    dy: np.ndarray,
+    cache: tuple,
+    input_rows: np.ndarray | None = None,
+    param_grads: bool = True,
+    out: Mapping[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
     """Backward of :func:`mlp_apply` computing only what a loss needs (notes G1-G3).
 
     ``input_rows (n, R)`` selects the input features whose gradient is
     returned as ``dx (n, M, R)`` (e.g. agent i's own action columns of its
     critic input); ``None`` skips the input gradient.  ``param_grads=False``
-    skips ``dW, db`` (the actor's pass through the frozen critics).  ``dy``
+    skips ``dW, db`` (the actor's pass through the frozen critics).  ``out``
+    (``{"W0": view, ...}``, e.g. a group of a flat gradient buffer) receives
+    ``dW, db`` in place instead of new arrays (the same products).  ``dy``
     is never modified.  ReLU's subgradient at 0 is 0.
     """
     layers, y_out, out_act = cache
@@ -164,9 +170,10 @@ def mlp_backward_partial(
     for k in range(len(layers) - 1, -1, -1):
         x, W = layers[k]
         if param_grads:
-            grads[f"W{k}"] = np.matmul(x.transpose(0, 2, 1), d)  # (n, I_k, O_k)
+            gW, gb = (None, None) if out is None else (out[f"W{k}"], out[f"b{k}"])
+            grads[f"W{k}"] = np.matmul(x.transpose(0, 2, 1), d, out=gW)  # (n, I_k, O_k)
             ones = np.ones((1, 1, d.shape[1]), dtype=d.dtype)  # (1, 1, M)
-            grads[f"b{k}"] = np.matmul(ones, d)  # (n, 1, O_k): sum over M
+            grads[f"b{k}"] = np.matmul(ones, d, out=gb)  # (n, 1, O_k): sum over M
         if k > 0:
             if d.shape[-1] == 1:  # a scalar head: an outer product, far faster than matmul
                 d = d * W.transpose(0, 2, 1)  # (n, M, I_k)
@@ -177,3 +184,9 @@ def mlp_backward_partial(
             rows_w = W[np.arange(W.shape[0])[:, None], input_rows]  # (n, R, O_0)
             dx = np.matmul(d, rows_w.transpose(0, 2, 1))  # (n, M, R)
     return dx, grads
+
+
+def cache_rows(cache: tuple, sl: slice) -> tuple:
+    """The cache of the networks ``sl`` of a stack (views), as if :func:`mlp_apply` ran on them."""
+    layers, y_out, out_act = cache
+    return [(x[sl], W[sl]) for x, W in layers], y_out[sl], out_act

@@ -66,7 +66,8 @@ def adam_step(
     ``m_hat = m / (1 - beta1^t)``; ``v_hat = v / (1 - beta2^t)``;
     ``params <- params - lr * m_hat / (sqrt(v_hat) + eps)``.
     This is ``torch.optim.Adam`` without weight decay or amsgrad: eps is added
-    to ``sqrt(v_hat)``, after the bias correction.
+    to ``sqrt(v_hat)``, after the bias correction.  Validates its inputs,
+    then computes :func:`adam_update`.
     """
     check_float_array(params, "params", ndim=1)
     check_float_array(grads, "grads", ndim=1, dtype=params.dtype)
@@ -81,11 +82,34 @@ def adam_step(
         )
     if state.m.dtype != params.dtype or state.v.dtype != params.dtype:
         raise ValueError(f"adam_step: moments are {state.m.dtype}, params are {params.dtype}")
+    return adam_update(params, grads, state, cfg)
+
+
+# Two reusable (P,) work arrays per dtype: the intermediate terms of adam_update.
+_WORK: dict[tuple[np.dtype, int], np.ndarray] = {}
+
+
+def _work(dtype: np.dtype, size: int, slot: int) -> np.ndarray:
+    """Work array ``slot`` of ``size`` elements (reused across calls, never returned)."""
+    key = (np.dtype(dtype), slot)
+    if key not in _WORK or _WORK[key].size < size:
+        _WORK[key] = np.empty(size, dtype=dtype)
+    return _WORK[key][:size]
+
+
+def adam_update(
+    params: np.ndarray, grads: np.ndarray, state: AdamState, cfg: AdamConfig
+) -> tuple[np.ndarray, AdamState]:
+    """The formula of :func:`adam_step` on inputs the caller has validated (the update step).
+
+    The operations of the formula in its order (so bitwise the same numbers,
+    D-150), written into three new arrays (``m``, ``v``, the new parameters)
+    and two reused work arrays instead of fourteen temporaries: fresh large
+    arrays are the cost here, not the arithmetic.  Pure: no input is modified.
+    """
     t = state.t + 1
-    # The operations of the formula above in its order (so bitwise the same
-    # numbers), written into four new arrays instead of fourteen temporaries
-    # (D-150): fresh large arrays are the cost here, not the arithmetic.
-    scratch = np.multiply(state.m, cfg.beta1)  # (P,) beta1 m, later the step
+    P, dt = params.size, params.dtype
+    scratch = np.multiply(state.m, cfg.beta1, out=_work(dt, P, 0))  # (P,) beta1 m, later the step
     m = np.multiply(grads, 1.0 - cfg.beta1)  # (P,)
     m += scratch
     v = np.multiply(grads, 1.0 - cfg.beta2)  # (P,)
@@ -93,13 +117,12 @@ def adam_step(
     np.multiply(state.v, cfg.beta2, out=scratch)
     v += scratch
     step = np.divide(m, 1.0 - cfg.beta1**t, out=scratch)  # m_hat
-    denom = np.divide(v, 1.0 - cfg.beta2**t)  # (P,) v_hat
+    denom = np.divide(v, 1.0 - cfg.beta2**t, out=_work(dt, P, 1))  # (P,) v_hat
     np.sqrt(denom, out=denom)
     denom += cfg.eps
     step *= cfg.lr
     step /= denom
-    new = np.subtract(params, step, out=denom)  # (P,)
-    return new, AdamState(m, v, t)
+    return np.subtract(params, step), AdamState(m, v, t)  # (P,)
 
 
 def polyak_update(target: np.ndarray, source: np.ndarray, tau: float) -> np.ndarray:

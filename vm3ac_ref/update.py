@@ -25,7 +25,6 @@ from vm3ac_ref._state import (
     adam_steps,
     check_gradients,
     check_noise_request,
-    flatten_grads,
     initial_state,
     polyak_into_target,
     raise_if_nonfinite,
@@ -128,20 +127,23 @@ def compute_gradients(
     N, cen = dims.n_agents, cfg.centralized
     c = cfg.mi_coefficient(N)
     with np.errstate(all="ignore"):  # overflow is reported below, by name (D-74)
-        loss_pi, g_actor, aux = actor_loss(actor, critic, batch.obs, batch.x, noise, cfg, dims)
+        # one gradient buffer per optimizer; every loss writes its tensors into it
+        g_actor, g_critic = (p.with_flat(np.empty_like(p.flat)) for p in (actor, critic))
+        loss_pi, _, aux = actor_loss(
+            actor, critic, batch.obs, batch.x, noise, cfg, dims, out=g_actor
+        )
         v_hat = value_target(aux.q1, aux.q2, aux.log_pi, aux.mi, cfg.temperature, c)  # (N, B)
         v_in = v_input(batch.x, batch.obs, cen)
-        loss_v, g_v, v = value_loss(critic.group("v"), v_in, v_hat)
+        loss_v, _, v = value_loss(critic.group("v"), v_in, v_hat, g_critic.group("v"))
         v_next_in = stack_input(v_input(batch.x_next, batch.obs_next, cen), N)  # (N, B, .)
         v_next, _ = scalar_forward(state.target.group("v"), v_next_in)  # (N, B)
         q_hat = critic_target(batch.rewards, batch.terminated, v_next, cfg.gamma)  # (N, B)
         q_in = q_input(batch.x, batch.obs, batch.actions, cen)
-        loss_q, g_q, q = critic_loss(critic.group("q"), q_in, q_hat)
+        loss_q, _, q = critic_loss(critic.group("q"), q_in, q_hat, g_critic.group("q"))
     losses = {"loss_actor": loss_pi, "loss_v": loss_v, "loss_q": loss_q}
     for name, value in losses.items():
         raise_if_nonfinite(name, value)
-    g_critic = {f"q/{k}": v for k, v in g_q.items()} | {f"v/{k}": v for k, v in g_v.items()}
-    grads = {"actor": flatten_grads(actor, g_actor), "critic": flatten_grads(critic, g_critic)}
+    grads = {"actor": g_actor, "critic": g_critic}
     for buf, g in grads.items():
         check_gradients(buf, g, N)
     return grads, StepRecord(aux, loss_pi, v_hat, v, loss_v, v_next, q_hat, q, loss_q)
