@@ -32,6 +32,7 @@ eval_every = 100
 eval_episodes = 2
 checkpoint_every = 100
 """
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 # Seconds to wait for a killed sweep's runs to die (they get SIGKILL at once).
 KILL_WAIT = 20.0
 # Seconds to wait for a killable mid-run state (a checkpoint of an unfinished run).
@@ -187,11 +188,26 @@ def test_plan_reads_each_state_of_a_run_directory(tmp_path):
 # ----------------------------------------------------------------- end to end
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory):
-    """A 4-run sweep run to completion once through the CLI: (spec, its runs, the output)."""
+    """experiments/smoke.toml (4 runs) run to completion once through the CLI, in a tmp dir.
+
+    Returns (spec, its runs, the CompletedProcess).
+    """
     d = tmp_path_factory.mktemp("sweep")
-    spec = write_spec(d, spec_body())
+    spec = d / "smoke.toml"
+    spec.write_text((EXPERIMENTS / "smoke.toml").read_text())
     res = run_cli("sweep", str(spec), "--jobs", "2")
     return spec, sweep.load_spec(spec).runs, res
+
+
+@pytest.mark.parametrize(
+    ("name", "n_runs", "n_duplicates"),
+    [("fig3", 105, 0), ("fig4", 15, 3), ("appF", 24, 0), ("smoke", 4, 0)],
+)
+def test_the_experiment_specs_expand_to_their_grids(name, n_runs, n_duplicates):
+    s = sweep.load_spec(EXPERIMENTS / f"{name}.toml")
+    assert len(s.runs) == n_runs and len(s.duplicates) == n_duplicates
+    assert s.root == EXPERIMENTS / "results" / name
+    assert len({r.name for r in s.runs}) == n_runs
 
 
 def test_sweep_completes_every_run_and_reports_each(finished):
