@@ -24,8 +24,9 @@ import numpy as np
 import pytest
 
 from tabular.evaluation import Objective
+from vm3ac_ref.batch import Batch, Dims, Noise
 from vm3ac_ref.config import VM3ACConfig
-from vm3ac_ref.update import Batch, Dims, Noise, compute_gradients, init_state
+from vm3ac_ref.update import compute_gradients, init_state
 
 # Same terms as the package, other summation order: a few ulps of values of order 10.
 KNOWN_ANSWER_RTOL = 1e-12

@@ -25,13 +25,9 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from vm3ac_ref import train as T
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.envs.adapter import ArrayEnv
 from vm3ac_ref.update import compute_gradients, sample_noise
-
-try:  # resolve_config moves to vm3ac_ref.algorithms (config.py becomes a leaf)
-    from vm3ac_ref.algorithms import resolve_config
-except ImportError:  # pragma: no cover - the layout before the move
-    from vm3ac_ref.config import resolve_config
 
 TINY = {"hidden": "8", "batch_size": 8, "buffer_size": 1000, "eval_every": 10_000}
 

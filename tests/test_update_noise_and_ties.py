@@ -20,8 +20,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from vm3ac_ref.batch import Batch, Dims, Noise
 from vm3ac_ref.config import VM3ACConfig
-from vm3ac_ref.update import Batch, Dims, Noise, compute_gradients, init_state, sample_noise
+from vm3ac_ref.update import compute_gradients, init_state, sample_noise
 
 # The first standard normals of numpy's default_rng(0) (PCG64, ziggurat), the D-73 known answer.
 FIRST_NORMALS_OF_SEED_0 = (0.1257302210933933, -0.1321048632913019, 0.6404226504432821)
