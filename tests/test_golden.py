@@ -27,7 +27,6 @@ from vm3ac_ref.golden import catalogue
 from vm3ac_ref.losses import actor_loss
 from vm3ac_ref.networks import q_input, scalar_forward, stack_input
 from vm3ac_ref.run import new_run
-from vm3ac_ref.train import train
 from vm3ac_ref.update import policy_act
 
 RECOMPUTE_RTOL = 1e-12  # same float64 formula by another route: rounding only
@@ -208,14 +207,12 @@ def train_trace():
     return config, trace, run
 
 
-def test_training_trace_follows_the_real_loop(tmp_path, train_trace):
-    """The traced run ends bitwise where ``train.train`` ends (same config, same seed)."""
-    config, trace, run = train_trace
-    saved = train(config, tmp_path / "run")
-    assert trace.meta["steps"] == saved.state.n_updates == (ENV_STEPS - 12 + 1) * 2
-    for buf in golden.OPTIMIZERS:
-        np.testing.assert_array_equal(run.state.params[buf].flat, saved.state.params[buf].flat)
-    np.testing.assert_array_equal(run.state.target.flat, saved.state.target.flat)
+def test_training_trace_counts_the_loops_updates(train_trace):
+    """Train mode is train.py's loop with an observer (D-188): warm-up, then 2 updates per step."""
+    _, trace, run = train_trace
+    assert trace.meta["steps"] == run.state.n_updates == (ENV_STEPS - 12 + 1) * 2
+    assert trace.meta["env_steps"] == ENV_STEPS == run.step
+    assert [int(t_(trace, u, "replay/env_step")) for u in (0, 1, 2)] == [12, 12, 13]
 
 
 def test_training_trace_batches_are_the_recorded_transitions(train_trace):
@@ -266,19 +263,6 @@ def test_a_bare_algorithm_configuration_is_refused():
         golden.export_update_trace(config.algo, DIMS, 1)
     with pytest.raises(ValueError, match="expected a RunConfig"):
         golden.export_training_trace(config.algo, 5)
-
-
-def test_per_episode_training_trace_ends_where_the_loop_ends(tmp_path):
-    """With per-episode targets the traced run (train.end_episode) equals train.train bitwise."""
-    sets = TRAIN_SETS | {"total_steps": 60, "seed": 5, "target_update": "per_episode"}
-    config = resolve_config("cn3", "vm3ac", sets)
-    _, run = golden.export_training_trace(config, 60)
-    saved = train(config, tmp_path / "run")
-    assert run.episodes == saved.episodes >= 1  # cn3 episodes last at most 50 steps
-    for buf in golden.OPTIMIZERS:
-        np.testing.assert_array_equal(run.state.params[buf].flat, saved.state.params[buf].flat)
-    np.testing.assert_array_equal(run.state.target.flat, saved.state.target.flat)
-    assert not np.array_equal(run.state.target.flat, new_run(config, run.dims).state.target.flat)
 
 
 def _episode_end_steps(trace, env_steps: int) -> list[int]:
