@@ -220,10 +220,11 @@ def _read_reference(reference) -> tuple[dict, dict[str, np.ndarray]]:
     man, ref = read_manifest(reference), read_arrays(reference)
     for e in man["tensors"]:
         a = ref.get(e["name"])
-        if a is None or tensor_sha256(a) != e["sha256"]:
+        same = a is not None and list(a.shape) == e["shape"] and str(a.dtype) == e["dtype"]
+        if not same or tensor_sha256(a) != e["sha256"]:
             raise ValueError(
                 f"reference {trace_paths(reference)[0]}: tensor {e['name']} is missing or "
-                "differs from its manifest checksum (corrupt or edited reference)"
+                "differs from its manifest's shape, dtype or checksum (corrupt or edited reference)"
             )
     return man, ref
 
