@@ -10,6 +10,7 @@ from vm3ac_ref import maddpg, maven
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.config import VM3ACConfig
 from vm3ac_ref.envs.adapter import ArrayEnv
+from vm3ac_ref.guard import raise_if_nonfinite
 from vm3ac_ref.seeding import child_seed, execution_seeds
 from vm3ac_ref.update import init_state
 
@@ -119,18 +120,20 @@ def test_evaluation_is_deterministic_given_its_seeds():
 def test_non_finite_evaluation_reward_names_the_agent():
     env = ArrayEnv(ProductGame(horizon=3, bad_reward_at=2, bad_agent=0))
     seeds = execution_seeds(STREAM, 0, 2)
-    with pytest.raises(FloatingPointError, match="evaluation reward at step 2, agent 'agent_0'"):
+    # which episode of the evaluation, never the step inside it (D-192)
+    match = r"non-finite evaluation reward in episode 1 of 1 \(sample\), agent 'agent_0'"
+    with pytest.raises(FloatingPointError, match=match):
         E.evaluate_policy(env, actor(), CFG, DIMS, seeds, 1)
 
 
 def test_raise_if_nonfinite_names_agents_or_entries():
-    E.raise_if_nonfinite(np.zeros((2, 3)), "observation", 1, ["a", "b"])
+    raise_if_nonfinite(np.zeros((2, 3)), "observation", 1, ["a", "b"])
     with pytest.raises(
         FloatingPointError, match=r"observation at step 4, agent 'b' \(index \(1, 2\)\)"
     ):
-        E.raise_if_nonfinite(np.array([[0, 0, 0], [0, 0, np.inf]]), "observation", 4, ["a", "b"])
+        raise_if_nonfinite(np.array([[0, 0, 0], [0, 0, np.inf]]), "observation", 4, ["a", "b"])
     with pytest.raises(FloatingPointError, match=r"x at step 2, entry \(index \(3,\)\)"):
-        E.raise_if_nonfinite(np.array([0, 0, 0, np.nan, 0]), "x", 2, ["a", "b"])
+        raise_if_nonfinite(np.array([0, 0, 0, np.nan, 0]), "x", 2, ["a", "b"])
 
 
 def test_bad_arguments_raise_value_errors():

@@ -1,7 +1,8 @@
 """Input contracts shared by the numerical core: clear ValueErrors, never NaNs.
 
 Each checker raises ``ValueError`` naming the argument, what was expected and
-what was received.  They never convert: a wrong dtype is an error, not a cast.
+what was received (a NaN or inf: :class:`NonFiniteError`, also a
+FloatingPointError).  They never convert: a wrong dtype is an error, not a cast.
 """
 
 from __future__ import annotations
@@ -11,6 +12,20 @@ from collections.abc import Sequence
 import numpy as np
 
 FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+
+
+class NonFiniteError(ValueError, FloatingPointError):
+    """A NaN or inf where finite values were expected (:func:`check_float_array`).
+
+    A ValueError like every other input check, and a FloatingPointError, so
+    the training loop can report it as a non-finite stop naming the step and
+    the agent (D-192).  ``name`` is the checked argument, ``index`` the first
+    bad entry (a tuple of int), ``value`` its value.
+    """
+
+    def __init__(self, name: str, index: tuple[int, ...], value: float):
+        super().__init__(f"{name}: expected finite values, found {value} at index {index}")
+        self.name, self.index, self.value = name, index, value
 
 
 def check_float_array(
@@ -35,10 +50,8 @@ def check_float_array(
     if ndim is not None and x.ndim != ndim:
         raise ValueError(f"{name}: expected {ndim} dimensions, got shape {x.shape}")
     if finite and not np.all(np.isfinite(x)):
-        bad = np.argwhere(~np.isfinite(x))[0]
-        raise ValueError(
-            f"{name}: expected finite values, found {x[tuple(bad)]} at index {tuple(bad)}"
-        )
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(x))[0])
+        raise NonFiniteError(name, bad, float(x[bad]))
     return x
 
 

@@ -35,35 +35,22 @@ agents (the y-axis of Fig. 3, D-92).
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 
+from vm3ac_ref._checks import NonFiniteError
 from vm3ac_ref.algorithms import NO_LATENT, algorithm_for
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.flat import FlatParams
+from vm3ac_ref.guard import guard_error, raise_if_nonfinite
 from vm3ac_ref.seeding import ENV_SEED_HIGH, ExecutionSeeds
 
 EXEC_Z_MODES = ("zero", "shared_seed", "independent")
 EVAL_ACTIONS = ("sample", "mean")
 # What a return is (D-92), said wherever a return is reported.
 RETURN_UNIT = "sum over the episode's steps of the mean reward over agents (D-92)"
-
-
-def raise_if_nonfinite(values, quantity: str, step: int, agents: Sequence[str]) -> None:
-    """Raise ``FloatingPointError`` naming the quantity, the step and the agent of a NaN/inf.
-
-    ``values`` has the agents on its first axis (``(N, ...)``); any other
-    leading size (e.g. ``x (X,)``) is reported by its index instead.
-    """
-    v = np.asarray(values, dtype=np.float64)
-    bad = ~np.isfinite(v)
-    if not np.any(bad):
-        return
-    idx = tuple(int(k) for k in np.argwhere(bad)[0])
-    who = f"agent {agents[idx[0]]!r}" if v.ndim >= 1 and v.shape[0] == len(agents) else "entry"
-    raise FloatingPointError(f"non-finite {quantity} at step {step}, {who} (index {idx}): {v[idx]}")
 
 
 class DecentralizedAgents:
@@ -156,22 +143,30 @@ def run_episode(
     params: Mapping[str, FlatParams],
     seed: int,
     mean: bool,
+    where: str = "in an evaluation episode",
 ) -> tuple[float, int]:
     """One episode of decentralized execution from ``env.reset(seed)``: ``(return, length)``.
 
     ``params`` holds the state's buffers (``params["actor"]`` acts).  The
-    return is ``sum_t mean_i r^i_t`` (D-92).
+    return is ``sum_t mean_i r^i_t`` (D-92).  A NaN or inf in what the
+    environment returns or in an action raises ``FloatingPointError``
+    naming the quantity, ``where`` (which episode of the evaluation) and
+    the agent, never the step inside the episode (D-192).
     """
-    obs, x0 = env.reset(seed=int(seed))
-    agents.start_episode(params, x0)
-    total, t, done = 0.0, 0, False
-    while not done:
-        res = env.step(agents.act(params["actor"], obs, mean))
-        t += 1
-        raise_if_nonfinite(res.obs, "evaluation observation", t, env.agents)
-        raise_if_nonfinite(res.rewards, "evaluation reward", t, env.agents)
-        total += float(np.mean(res.rewards))  # D-92
-        obs, done = res.obs, bool(res.terminated or res.truncated)
+    try:
+        obs, x0 = env.reset(seed=int(seed))
+        agents.start_episode(params, x0)
+        total, t, done = 0.0, 0, False
+        while not done:
+            action = agents.act(params["actor"], obs, mean)  # (N, A)
+            raise_if_nonfinite(action, "evaluation action", where, env.agents)
+            res = env.step(action)
+            t += 1
+            raise_if_nonfinite(res.rewards, "evaluation reward", where, env.agents)
+            total += float(np.mean(res.rewards))  # D-92
+            obs, done = res.obs, bool(res.terminated or res.truncated)
+    except NonFiniteError as e:  # the adapter's or the policy's input check
+        raise guard_error(e, where, env.agents, "evaluation policy output") from None
     return total, t
 
 
@@ -203,7 +198,11 @@ def evaluate_policy(
     agents = DecentralizedAgents(seeds, exec_z, dims, cfg)
     buffers = {**(params or {}), "actor": actor}
     env_seeds = np.random.default_rng(seeds.env).integers(0, ENV_SEED_HIGH, size=int(episodes))
-    out = [run_episode(env, agents, buffers, s, eval_action == "mean") for s in env_seeds]
+    M, mean = len(env_seeds), eval_action == "mean"
+    out = [
+        run_episode(env, agents, buffers, s, mean, f"in episode {k + 1} of {M} ({eval_action})")
+        for k, s in enumerate(env_seeds)
+    ]
     returns = np.array([r for r, _ in out], dtype=np.float64)  # (M,)
     lengths = np.array([t for _, t in out], dtype=np.int64)  # (M,)
     return EvalResult(returns=returns, lengths=lengths)

@@ -11,13 +11,15 @@ with ``allow_pickle=False``, and structured metadata travels as JSON text.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -45,20 +47,25 @@ def _default_mode() -> int:
     return 0o666 & ~mask
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temporary file, fsync, ``os.replace``).
+@contextlib.contextmanager
+def atomic_file(path: str | os.PathLike) -> Iterator[BinaryIO]:
+    """A binary file that becomes ``path`` atomically when the ``with`` block ends without error.
 
+    The bytes go into a temporary file in the target's directory
+    (``.<name>.<random>.tmp``), which is flushed, ``fsync``ed and
+    ``os.replace``d over ``path``; the directory is ``fsync``ed too (D-90).
     The directory must exist.  On any error the temporary file is removed and
-    the previous content of ``path`` (if any) is left untouched.
+    the previous content of ``path`` (if any) is left untouched.  Writers
+    stream into it, so nothing is held in memory twice (issue 13 item 13).
     """
     path = Path(path)
     if not path.parent.is_dir():
-        raise ValueError(f"atomic_write_bytes: directory {path.parent} does not exist")
+        raise ValueError(f"atomic write: directory {path.parent} does not exist")
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TMP_SUFFIX, dir=path.parent)
     try:
         os.chmod(tmp, _default_mode())
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -67,7 +74,13 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             os.unlink(tmp)
         raise
     _fsync_dir(path.parent)
-    return path
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_file`)."""
+    with atomic_file(path) as f:
+        f.write(data)
+    return Path(path)
 
 
 def write_json(path: str | os.PathLike, obj) -> Path:
@@ -86,18 +99,19 @@ def read_json(path: str | os.PathLike):
 
 
 def write_npz(path: str | os.PathLike, arrays: Mapping[str, np.ndarray]) -> Path:
-    """Write ``{name: array}`` as an uncompressed ``.npz``, atomically.
+    """Write ``{name: array}`` as an uncompressed ``.npz``, atomically, straight to disk.
 
     Object arrays are refused (they would need pickle to read back); store
     structured data as a JSON string in a 0-d unicode array instead
     (:func:`json_array`).
     """
+    arrays = {k: np.asarray(v) for k, v in arrays.items()}
     for name, a in arrays.items():
-        if np.asarray(a).dtype == object:
+        if a.dtype == object:
             raise ValueError(f"write_npz: array {name!r} has dtype object; store JSON text")
-    buf = io.BytesIO()
-    np.savez(buf, **{k: np.asarray(v) for k, v in arrays.items()})
-    return atomic_write_bytes(path, buf.getvalue())
+    with atomic_file(path) as f:
+        np.savez(f, **arrays)  # streamed into the temporary file, in chunks
+    return Path(path)
 
 
 def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:

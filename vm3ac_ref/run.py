@@ -35,7 +35,12 @@ from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import ReplayBuffer
 from vm3ac_ref.envs.registry import env_names, make_array_env
 from vm3ac_ref.io import from_json_array, json_array, read_npz, write_json, write_npz
-from vm3ac_ref.seeding import generator_from_state, stream_generators, stream_seed
+from vm3ac_ref.seeding import (
+    GENERATOR_STREAMS,
+    generator_from_state,
+    stream_generators,
+    stream_seed,
+)
 from vm3ac_ref.update import TrainState
 
 LOSS_KEYS = ("loss_v", "loss_q", "loss_actor", "entropy", "log_q")
@@ -255,6 +260,8 @@ def run_from_arrays(arrays: dict, config: RunConfig, env) -> Run:
     if list(meta["dims"]) != [dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim]:
         raise ValueError(f"checkpoint dims {meta['dims']} differ from the environment's {dims}")
     rngs = meta["rngs"]
+    if not isinstance(rngs, dict) or sorted(rngs) != sorted(GENERATOR_STREAMS):
+        raise ValueError(f"checkpoint rngs: expected the streams {GENERATOR_STREAMS}")
     run = Run(
         config=config,
         dims=dims,
@@ -263,16 +270,75 @@ def run_from_arrays(arrays: dict, config: RunConfig, env) -> Run:
         ),
         buffer=ReplayBuffer.from_arrays(_prefixed(arrays, "buffer"), dims, config.algo.dtype),
         rngs={k: generator_from_state(v, f"checkpoint rngs[{k!r}]") for k, v in rngs.items()},
-        step=int(meta["step"]),
-        episodes=int(meta["episodes"]),
+        step=_counter(meta, "step"),
+        episodes=_counter(meta, "episodes"),
         loss_sums=np.array(arrays["loss_sums"], dtype=np.float64),
-        loss_count=int(meta["loss_count"]),
+        loss_count=_counter(meta, "loss_count"),
         evals=[list(r) for r in arrays["evals"].tolist()],
         wall_before=float(meta["wall_time"]),
     )
+    check_counters(run, meta, arrays)  # D-193
     replay_episode(run, env, arrays, meta)
     run.checkpoint_step = run.step
     return run
+
+
+def _counter(meta: dict, name: str) -> int:
+    """``meta[name]`` as an int >= 0, or ValueError naming it."""
+    v = meta.get(name)
+    if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+        raise ValueError(f"checkpoint {name}: expected an int >= 0, got {v!r}")
+    return v
+
+
+def updates_by(step: int, t) -> int:
+    """Gradient steps the schedule of TrainConfig ``t`` takes in ``step`` environment steps.
+
+    One block of ``updates_per_block`` after every step ``s >= max(warmup_steps,
+    1)`` with ``s % update_every == 0`` (D-64, ``train.updates_due``).
+    """
+    first, every = max(t.warmup_steps, 1), t.update_every
+    blocks = max(step // every - (first - 1) // every, 0)
+    return blocks * t.updates_per_block
+
+
+def check_counters(run: Run, meta: dict, arrays: dict) -> None:
+    """ValueError unless the checkpoint's counters agree with the buffer and each other (D-193).
+
+    With ``step`` environment steps taken: the buffer holds ``min(step,
+    capacity)`` transitions (capacity ``buffer_size``) and its next slot is
+    ``step % capacity``; ``n_updates`` is what the schedule gives; the
+    evaluation rows are at steps ``0, eval_every, 2 eval_every, ...`` up to
+    ``step`` (none yet at step 0); ``loss_count`` counts the gradient steps
+    since the last row; at most ``step`` episodes ended, and the episode in
+    progress has taken between 1 and ``step`` actions.
+    """
+    t, buf = run.config.train, run.buffer
+    step, episodes = _counter(meta, "step"), _counter(meta, "episodes")
+    loss_count = _counter(meta, "loss_count")
+    wrong = []
+    if buf.capacity != t.buffer_size:
+        wrong.append(f"buffer capacity {buf.capacity}, but buffer_size is {t.buffer_size}")
+    if (buf.size, buf.ptr) != (min(step, buf.capacity), step % buf.capacity):
+        wrong.append(f"buffer size {buf.size} and next slot {buf.ptr} after {step} steps")
+    if episodes > step:
+        wrong.append(f"{episodes} episodes in {step} steps")
+    if run.state.n_updates != updates_by(step, t):
+        wrong.append(
+            f"{run.state.n_updates} gradient steps, the schedule gives {updates_by(step, t)}"
+        )
+    rows = [r[0] for r in run.evals]
+    expected = list(range(0, step + 1, t.eval_every))
+    if rows != expected and not (step == 0 and not rows):
+        wrong.append(f"evaluation rows at steps {rows[:4]}..., expected {expected[:4]}...")
+    elif loss_count != run.state.n_updates - updates_by(int(rows[-1]) if rows else 0, t):
+        wrong.append(f"loss_count {loss_count} since the last evaluation row")
+    if meta.get("episode") is not None and not 1 <= len(arrays["episode/actions"]) <= step:
+        wrong.append(f"an episode in progress with {len(arrays['episode/actions'])} actions")
+    if not np.isfinite(run.wall_before) or run.wall_before < 0:
+        wrong.append(f"wall_time {run.wall_before}")
+    if wrong:
+        raise ValueError(f"checkpoint counters disagree (step {step}): " + "; ".join(wrong))
 
 
 def read_checkpoint(out_dir) -> tuple[dict[str, np.ndarray], RunConfig]:

@@ -48,14 +48,11 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from vm3ac_ref._checks import NonFiniteError
 from vm3ac_ref.algorithms import RunConfig, algorithm_for
 from vm3ac_ref.batch import Dims
-from vm3ac_ref.evaluate import (
-    EVAL_ACTIONS,
-    EvalResult,
-    evaluate_actions,
-    raise_if_nonfinite,
-)
+from vm3ac_ref.evaluate import EVAL_ACTIONS, EvalResult, evaluate_actions
+from vm3ac_ref.guard import guard_error, raise_if_nonfinite
 from vm3ac_ref.io import write_csv
 from vm3ac_ref.observe import (
     NO_OBSERVER,
@@ -117,7 +114,10 @@ def choose_action(run: Run, obs: np.ndarray) -> tuple[np.ndarray, dict[str, np.n
 def start_episode(run: Run, env) -> None:
     """Reset with a seed from the environment stream; draw the episode latent (D-142)."""
     seed = int(run.rngs["env"].integers(0, ENV_SEED_HIGH))  # D-94
-    obs, x = env.reset(seed=seed)
+    try:
+        obs, x = env.reset(seed=seed)
+    except NonFiniteError as e:  # the adapter's check of what the environment returned
+        raise guard_error(e, run.step, env.agents) from None
     raise_if_nonfinite(obs, "observation", run.step, env.agents)
     raise_if_nonfinite(x, "centralized input x", run.step, env.agents)
     cfg = run.config.algo
@@ -132,10 +132,13 @@ def env_step(run: Run, env, observer: TrainObserver = NO_OBSERVER) -> bool:
     t, starting = run.step, run.episode is None
     if starting:
         start_episode(run, env)
-    ep = run.episode
-    action, drawn = choose_action(run, ep.obs)  # (N, A)
-    res = env.step(action)
-    step = run.step + 1
+    ep, step = run.episode, run.step + 1
+    try:
+        action, drawn = choose_action(run, ep.obs)  # (N, A)
+        raise_if_nonfinite(action, "action", step, env.agents)
+        res = env.step(action)
+    except NonFiniteError as e:  # the policy's or the adapter's input check (D-192)
+        raise guard_error(e, step, env.agents, "policy output") from None
     for values, what in ((res.obs, "observation"), (res.rewards, "reward")):
         raise_if_nonfinite(values, what, step, env.agents)
     raise_if_nonfinite(res.x, "centralized input x", step, env.agents)
@@ -168,6 +171,12 @@ def update_block(run: Run, observer: TrainObserver = NO_OBSERVER) -> None:
         before, u = run.state, run.state.n_updates
         try:
             run.state, info, record = alg.update_step_recorded(before, batch, noise, cfg, run.dims)
+        except NonFiniteError as e:  # an input check inside the step (D-192)
+            agent = f", agent {e.index[0]}" if e.index else ""
+            raise FloatingPointError(
+                f"at step {run.step}, update {u}: non-finite {e.name}{agent} "
+                f"(index {e.index}): {e.value}"
+            ) from None
         except FloatingPointError as e:
             raise FloatingPointError(f"at step {run.step}, update {u}: {e}") from None
         run.loss_sums += np.array([info[k] for k in LOSS_KEYS], dtype=np.float64)
@@ -258,8 +267,16 @@ def evaluation_row(run: Run, results: dict[str, EvalResult]) -> list[float]:
 
 
 def record_evaluation(run: Run, env, out: Path) -> None:
-    """Evaluate, append a row (mean losses since the last row) and rewrite evals.csv."""
-    results = evaluate_actor(run.config, run.dims, run.state.params, env)  # D-173
+    """Evaluate, append a row (mean losses since the last row) and rewrite evals.csv.
+
+    A non-finite value in the evaluation names the training step and the
+    evaluation (D-192).
+    """
+    try:
+        results = evaluate_actor(run.config, run.dims, run.state.params, env)  # D-173
+    except FloatingPointError as e:
+        where = f"in evaluation {len(run.evals)} at training step {run.step}"
+        raise FloatingPointError(f"{where}: {e}") from None
     run.evals.append(evaluation_row(run, results))
     run.loss_sums = np.zeros(len(LOSS_KEYS))
     run.loss_count = 0
@@ -419,7 +436,11 @@ def resume(
     arrays, saved = read_checkpoint(out)
     config = with_total_steps(saved, total_steps)
     factory = env_factory or default_env_factory
-    start = lambda env: run_from_arrays(arrays, config, env)  # noqa: E731
+    # The loaded arrays are handed over and dropped once the run is rebuilt (its buffer is a
+    # copy), so a resumed run holds one replay buffer, not two (issue 13 item 13).
+    loaded = [arrays]
+    del arrays
+    start = lambda env: run_from_arrays(loaded.pop(), config, env)  # noqa: E731
     return _session(config, factory, out, progress, start, observer)
 
 
