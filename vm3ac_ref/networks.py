@@ -1,4 +1,4 @@
-"""The networks of VM3-AC (Sec. 4), stacked over agents, and the data they consume.
+"""The networks of VM3-AC (Sec. 4), stacked over agents: specs, layouts, inputs, heads.
 
 Per agent ``i`` (Sec. 4, table:app1; all MLPs have ``cfg.hidden`` ReLU layers):
 
