@@ -165,3 +165,17 @@ def test_an_npz_is_streamed_to_disk_without_a_copy_in_memory(tmp_path):
         tracemalloc.stop()
     assert peak < a.nbytes / 2  # numpy writes zip members in 16 MiB chunks
     assert np.array_equal(read_npz(tmp_path / "x.npz")["a"], a)
+
+
+def test_the_command_line_refuses_a_checkpoint_with_a_negative_step(tmp_path, capsys):
+    from vm3ac_ref import cli
+
+    out = tmp_path / "r"
+    sets = ["hidden=8", "batch_size=8", "warmup_steps=4", "eval_every=4", "eval_episodes=1"]
+    assert cli.main(["train", "--env", "cn3", "--steps", "6", "--out", str(out), "--quiet",
+                     "--set", *sets]) == 0  # fmt: skip
+    rewrite(out, _set("step", -5))
+    capsys.readouterr()
+    assert cli.main(["train", "--resume", str(out), "--steps", "8", "--quiet"]) == cli.EXIT_CONFIG
+    err = capsys.readouterr().err
+    assert "checkpoint step: expected an int >= 0, got -5" in err and len(err.splitlines()) == 1
