@@ -11,7 +11,7 @@ from scipy import stats
 
 from vm3ac_ref import cli, report
 from vm3ac_ref.io import write_csv, write_json
-from vm3ac_ref.sweep import _resolve_config
+from vm3ac_ref.sweep_spec import _resolve_config
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 # Intervals and p-values against scipy / the Welch formula: a handful of float operations.

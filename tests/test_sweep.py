@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from vm3ac_ref import cli, sweep
+from vm3ac_ref import cli, sweep, sweep_spec
 from vm3ac_ref.io import read_csv, read_json, write_csv, write_json
 
 TINY_SET = """
@@ -71,17 +71,17 @@ def run_cli(*argv, cwd=None) -> subprocess.CompletedProcess:
 
 # ------------------------------------------------------------------ expansion
 def test_cli_value_reads_back_through_the_config_parser():
-    assert sweep.cli_value([64, 64]) == "64,64" and sweep.cli_value(True) == "True"
-    assert sweep.cli_value(0.05) == "0.05" and sweep.cli_value(3) == "3"
-    cfg = sweep._resolve_config("cn3", "vm3ac", {"hidden": sweep.cli_value([64, 32])})
+    assert sweep_spec.cli_value([64, 64]) == "64,64" and sweep_spec.cli_value(True) == "True"
+    assert sweep_spec.cli_value(0.05) == "0.05" and sweep_spec.cli_value(3) == "3"
+    cfg = sweep_spec._resolve_config("cn3", "vm3ac", {"hidden": sweep_spec.cli_value([64, 32])})
     assert cfg.algo.hidden == (64, 32)
     with pytest.raises(ValueError, match="expected a number"):
-        sweep.cli_value({"a": 1})
+        sweep_spec.cli_value({"a": 1})
 
 
 def test_expand_names_every_combination_in_spec_order(tmp_path):
     body = spec_body(seeds=2) + '[grid]\nbeta = [0.0, 0.05]\n"env.max_cycles" = [25]\n'
-    s = sweep.load_spec(write_spec(tmp_path, body))
+    s = sweep_spec.load_spec(write_spec(tmp_path, body))
     names = [r.name for r in s.runs]
     assert names == [
         f"cn3-max_cycles=25/{a}-beta={b}/s{seed}"
@@ -105,7 +105,7 @@ def test_expand_runs_one_configuration_once_under_its_first_name(tmp_path):
         '[[group]]\nenvs = ["cn3"]\nalgos = ["vm3ac", "vm3ac-z0"]\n'
         '[[group]]\nenvs = ["cn3"]\nalgos = ["vm3ac"]\ngrid = { beta = [0.0, 0.1] }\n'
     )
-    s = sweep.load_spec(write_spec(tmp_path, body))
+    s = sweep_spec.load_spec(write_spec(tmp_path, body))
     assert [r.name for r in s.runs] == [
         "cn3/vm3ac/s3", "cn3/vm3ac-z0/s3", "cn3/vm3ac-beta=0.0/s3"
     ]  # fmt: skip
@@ -127,7 +127,7 @@ def test_expand_runs_one_configuration_once_under_its_first_name(tmp_path):
 )
 def test_expand_refuses_a_bad_spec_before_any_work(tmp_path, body, message):
     with pytest.raises(ValueError, match=message):
-        sweep.load_spec(write_spec(tmp_path, body))
+        sweep_spec.load_spec(write_spec(tmp_path, body))
     assert not (tmp_path / "runs").exists() and not (tmp_path / "r").exists()
 
 
@@ -137,26 +137,28 @@ def test_two_configurations_under_one_name_are_an_error(tmp_path):
         "[[group]]\nset = { lr = 0.001 }\n[[group]]\nset = { lr = 0.002 }\n"
     )
     with pytest.raises(ValueError, match="both named cn3/vm3ac/s0"):
-        sweep.load_spec(write_spec(tmp_path, body))
+        sweep_spec.load_spec(write_spec(tmp_path, body))
 
 
 def test_resume_trusts_a_module_attr_environment_the_spec_names():
     args = dict(out=Path("r"), aside=Path("a"), algo="ma-sac", seed=0, total_steps=100)
-    mpe = sweep.RunSpec("n", env="mpe2:simple_spread_v4", sets=(), env_sets=(), config={}, **args)
-    cn3 = sweep.RunSpec("n", env="cn3", sets=(), env_sets=(), config={}, **args)
+    mpe = sweep_spec.RunSpec(
+        "n", env="mpe2:simple_spread_v4", sets=(), env_sets=(), config={}, **args
+    )
+    cn3 = sweep_spec.RunSpec("n", env="cn3", sets=(), env_sets=(), config={}, **args)
     assert mpe.resume_argv()[-1] == "--trust-env" and "--trust-env" not in cn3.resume_argv()
     assert cn3.resume_argv() == ["train", "--resume", "r", "--steps", "100", "--quiet"]
 
 
 def test_select_keeps_the_runs_matching_a_glob(tmp_path):
-    s = sweep.load_spec(write_spec(tmp_path, spec_body()))
+    s = sweep_spec.load_spec(write_spec(tmp_path, spec_body()))
     assert [r.name for r in sweep.select(s.runs, ["*/ma-sac/*"])] == [
         "cn3/ma-sac/s0", "cn3/ma-sac/s1"
     ]  # fmt: skip
 
 
 # ------------------------------------------------------------------- planning
-def fake_run(run: sweep.RunSpec, last_step: int, config=None, checkpoint=False) -> None:
+def fake_run(run: sweep_spec.RunSpec, last_step: int, config=None, checkpoint=False) -> None:
     """A run directory by hand: config.json (the spec's unless given), evals up to last_step."""
     run.out.mkdir(parents=True)
     write_json(run.out / "config.json", config or run.config)
@@ -170,7 +172,7 @@ def fake_run(run: sweep.RunSpec, last_step: int, config=None, checkpoint=False) 
 
 
 def test_plan_reads_each_state_of_a_run_directory(tmp_path):
-    runs = sweep.load_spec(write_spec(tmp_path, spec_body(seeds=5))).runs
+    runs = sweep_spec.load_spec(write_spec(tmp_path, spec_body(seeds=5))).runs
     fake_run(runs[0], 200)
     fake_run(runs[1], 100, checkpoint=True)
     fake_run(runs[2], 100)
@@ -196,7 +198,7 @@ def finished(tmp_path_factory):
     spec = d / "smoke.toml"
     spec.write_text((EXPERIMENTS / "smoke.toml").read_text())
     res = run_cli("sweep", str(spec), "--jobs", "2")
-    return spec, sweep.load_spec(spec).runs, res
+    return spec, sweep_spec.load_spec(spec).runs, res
 
 
 @pytest.mark.parametrize(
@@ -204,7 +206,7 @@ def finished(tmp_path_factory):
     [("fig3", 105, 0), ("fig4", 15, 3), ("appF", 24, 0), ("smoke", 4, 0)],
 )
 def test_the_experiment_specs_expand_to_their_grids(name, n_runs, n_duplicates):
-    s = sweep.load_spec(EXPERIMENTS / f"{name}.toml")
+    s = sweep_spec.load_spec(EXPERIMENTS / f"{name}.toml")
     assert len(s.runs) == n_runs and len(s.duplicates) == n_duplicates
     assert s.root == EXPERIMENTS / "results" / name
     assert len({r.name for r in s.runs}) == n_runs
@@ -262,7 +264,7 @@ def _lock_is_free(path: Path) -> bool:
         return True
 
 
-def _checkpoint_below(run: sweep.RunSpec) -> bool:
+def _checkpoint_below(run: sweep_spec.RunSpec) -> bool:
     ckpt = run.out / "checkpoint.npz"
     try:
         return ckpt.is_file() and 0 < sweep.checkpoint_meta(run.out)["step"] < run.total_steps
@@ -278,7 +280,7 @@ def test_a_sweep_killed_mid_run_resumes_and_ends_as_if_never_stopped(tmp_path):
         [sys.executable, "-m", "vm3ac_ref", "sweep", str(cut), "--jobs", "2"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
-    runs = sweep.load_spec(cut).runs
+    runs = sweep_spec.load_spec(cut).runs
     deadline = time.monotonic() + START_WAIT
     while not any(_checkpoint_below(r) for r in runs):
         assert proc.poll() is None and time.monotonic() < deadline, "no mid-run checkpoint"
@@ -295,7 +297,7 @@ def test_a_sweep_killed_mid_run_resumes_and_ends_as_if_never_stopped(tmp_path):
     assert res.returncode == 0, res.stdout
     assert "done (resumed" in res.stdout
     assert run_cli("sweep", str(whole), "--jobs", "2").returncode == 0
-    for a, b in zip(runs, sweep.load_spec(whole).runs, strict=True):
+    for a, b in zip(runs, sweep_spec.load_spec(whole).runs, strict=True):
         assert evals_without_time(a.out) == evals_without_time(b.out)
 
 
@@ -319,7 +321,7 @@ def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
 
 def test_a_conflicting_run_is_left_untouched_and_fails_the_sweep(tmp_path):
     spec = write_spec(tmp_path, spec_body(algos=("ma-sac",), seeds=1))
-    run = sweep.load_spec(spec).runs[0]
+    run = sweep_spec.load_spec(spec).runs[0]
     other = {**run.config, "algo": {**run.config["algo"], "lr": 0.5}}
     fake_run(run, 100, config=other)
     before = (run.out / "config.json").read_bytes()
@@ -343,7 +345,7 @@ def test_the_ray_backend_without_ray_says_how_to_install_it(tmp_path, monkeypatc
 
 def test_progress_eta_is_seconds_per_step_times_steps_left_over_workers():
     runs = [
-        sweep.RunSpec(f"r{i}", Path("x"), Path("y"), "cn3", "vm3ac", i, 100, (), (), {})
+        sweep_spec.RunSpec(f"r{i}", Path("x"), Path("y"), "cn3", "vm3ac", i, 100, (), (), {})
         for i in range(3)
     ]
     plans = [sweep.Plan(r, "start") for r in runs]

@@ -8,7 +8,7 @@ import io
 import pytest
 
 from tests.test_sweep import evals_without_time, spec_body, write_spec
-from vm3ac_ref import sweep
+from vm3ac_ref import sweep, sweep_spec
 
 ray = pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
 
@@ -28,7 +28,7 @@ def test_ray_and_local_backends_give_bitwise_equal_runs(tmp_path, local_ray):
     assert sweep.run_sweep(on_ray, backend="ray", stream=log) == 0, log.getvalue()
     assert log.getvalue().count("done (started, 200 steps)") == 2
     assert sweep.run_sweep(on_pool, jobs=2, stream=io.StringIO()) == 0
-    runs = zip(sweep.load_spec(on_ray).runs, sweep.load_spec(on_pool).runs, strict=True)
+    runs = zip(sweep_spec.load_spec(on_ray).runs, sweep_spec.load_spec(on_pool).runs, strict=True)
     for a, b in runs:
         assert evals_without_time(a.out) == evals_without_time(b.out)
         assert (a.out / "config.json").read_text() == (b.out / "config.json").read_text()

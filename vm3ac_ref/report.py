@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from vm3ac_ref.io import atomic_write_bytes, read_csv, read_json
+from vm3ac_ref.sweep_spec import load_spec
 
 CONFIDENCE = 0.95
 FINAL_FRACTION = 0.1
@@ -181,8 +182,6 @@ def find_runs(inputs: Iterable) -> list[Path]:
     for item in inputs:
         p = Path(item)
         if p.suffix == ".toml" and p.is_file():
-            from vm3ac_ref.sweep import load_spec
-
             dirs = [r.out for r in load_spec(p).runs]
         elif (p / CONFIG).is_file():
             dirs = [p]
