@@ -144,7 +144,7 @@ def test_resumed_run_keeps_one_step_zero_row(tmp_path):
     T.train(cfg, tmp_path / "full")
     half = tiny(PRODUCT, total_steps=6, warmup_steps=4, eval_every=4, eval_episodes=1)
     T.train(half, tmp_path / "half")
-    T.resume(tmp_path / "half", total_steps=12)
+    T.resume(tmp_path / "half", total_steps=12, trust_env=True)
     _, a = read_csv(tmp_path / "full" / T.EVALS)
     _, b = read_csv(tmp_path / "half" / T.EVALS)
     assert a[:, 0].tolist() == b[:, 0].tolist() == [0, 4, 8, 12]
@@ -153,7 +153,7 @@ def test_resumed_run_keeps_one_step_zero_row(tmp_path):
 
 def test_evaluate_says_what_a_return_is(tmp_path, capsys):
     T.train(tiny(PRODUCT, total_steps=4, warmup_steps=2, eval_every=4), tmp_path / "r")
-    assert cli.main(["evaluate", str(tmp_path / "r")]) == 0
+    assert cli.main(["evaluate", str(tmp_path / "r"), "--trust-env"]) == 0
     record = json.loads(capsys.readouterr().out)
     assert "sum over" in record["return"] and "mean reward over agents" in record["return"]
     assert "D-92" in record["return"]
@@ -198,18 +198,18 @@ def test_env_set_round_trips_through_config_json_resume_and_evaluate(tmp_path, c
     assert cli.main(cli_train(tmp_path / "half", 10, env_set)) == 0
     doc = read_json(tmp_path / "half" / "config.json")
     assert doc["train"]["env_kwargs"] == {"n_agents": 3, "horizon": 4}
-    assert cli.main(["train", "--resume", str(tmp_path / "half"), "--steps", "20", "--quiet"]) == 0
+    assert cli.main(["train", "--resume", str(tmp_path / "half"), "--steps", "20", "--trust-env", "--quiet"]) == 0
     a, b = read_npz(tmp_path / "full" / T.CHECKPOINT), read_npz(tmp_path / "half" / T.CHECKPOINT)
     for k in a:
         if k.startswith(("state/", "buffer/")):
             assert np.array_equal(a[k], b[k]), k
     assert b["buffer/actions"].shape[0] == 3  # three agents, from the stored arguments
     capsys.readouterr()
-    assert cli.main(["evaluate", str(tmp_path / "half")]) == 0
+    assert cli.main(["evaluate", str(tmp_path / "half"), "--env", PRODUCT]) == 0
     record = json.loads(capsys.readouterr().out)
     _, rows = read_csv(tmp_path / "half" / T.EVALS)
     assert record["return_mean"] == rows[-1, 2]
-    _, res, _ = T.evaluate_saved(tmp_path / "half")
+    _, res, _ = T.evaluate_saved(tmp_path / "half", trust_env=True)
     assert res.lengths.tolist() == [4, 4]  # horizon=4, not the default 1
 
 

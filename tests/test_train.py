@@ -256,7 +256,7 @@ def test_non_finite_loss_stops_training_naming_loss_step_and_agent(tmp_path):
         T.train(cfg, tmp_path / "r", factory)
     msg = str(err.value)
     assert "loss_q" in msg and "at step 2" in msg and "agent 1" in msg
-    assert "no checkpoint had been written" in msg
+    assert "the last good checkpoint (step 0) is kept" in msg  # the step-0 checkpoint (D-181)
 
 
 @pytest.mark.parametrize(

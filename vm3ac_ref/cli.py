@@ -43,6 +43,7 @@ import sys
 
 from vm3ac_ref.algorithms import ALGOS, resolve_config
 from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES, RETURN_UNIT
+from vm3ac_ref.interrupt import Interrupted
 from vm3ac_ref.report import add_subparser as add_report_subparser
 from vm3ac_ref.report import cmd_report
 from vm3ac_ref.scripted import add_subparser as add_baseline_subparser
@@ -52,6 +53,7 @@ from vm3ac_ref.sweep import cmd_sweep
 
 EXIT_CONFIG = 2
 EXIT_STOPPED = 1
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell convention
 
 
 # The fields that ``vm3ac train`` also takes as a flag: field -> (scope, flag).
@@ -89,6 +91,17 @@ def parse_sets(pairs: list[str] | None, flags: dict[str, object] | None = None) 
     return out
 
 
+def add_trust_argument(parser: argparse.ArgumentParser) -> None:
+    """``--trust-env``: build a ``module:attr`` environment named in the run's files (D-183)."""
+    parser.add_argument(
+        "--trust-env",
+        action="store_true",
+        dest="trust_env",
+        help="import and call the 'module:attr' environment the checkpoint names "
+        "(otherwise give it again with --env)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``vm3ac``."""
     p = argparse.ArgumentParser(prog="vm3ac", description="VM3-AC reference implementation")
@@ -117,9 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="an environment constructor argument (a Python literal or a string), stored",
     )
     t.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR")
+    add_trust_argument(t)
     t.add_argument("--quiet", action="store_true", help="no progress line on stderr")
     e = sub.add_parser("evaluate", help="evaluate a run's checkpoint (decentralized execution)")
     e.add_argument("run_dir")
+    e.add_argument("--env", help="the run's environment, given again (D-183)")
+    add_trust_argument(e)
     e.add_argument("--episodes", type=int)
     e.add_argument("--exec-z", nargs="+", choices=EXEC_Z_MODES, dest="exec_z")
     e.add_argument("--eval-action", choices=EVAL_ACTIONS, dest="eval_action")
@@ -151,16 +167,20 @@ def cmd_train(args) -> int:
     _malloc.tune_allocator_if_asked()
     progress = not args.quiet
     if args.resume:
-        given = [f"--{k}" for k in ("env", "algo", "seed", "out") if getattr(args, k) is not None]
+        given = [f"--{k}" for k in ("algo", "seed", "out") if getattr(args, k) is not None]
         given += ["--set"] * bool(args.set) + ["--env-set"] * bool(args.env_set)
         if given:
             raise ValueError(
                 f"--resume continues a run as configured; only --steps may change (got {given})"
             )
-        train.resume(args.resume, total_steps=args.steps, progress=progress)
+        train.resume(
+            args.resume, args.steps, progress=progress, env=args.env, trust_env=args.trust_env
+        )
         return 0
     if args.env is None or args.out is None:
         raise ValueError("train: --env and --out are required (or --resume RUN_DIR)")
+    if args.trust_env:
+        raise ValueError("--trust-env: only with --resume (a new run's --env is given already)")
     flags = {"env": args.env, "algo": args.algo, "total_steps": args.steps, "seed": args.seed}
     overrides: dict[str, object] = parse_sets(args.set, flags)
     overrides |= {
@@ -179,7 +199,13 @@ def cmd_evaluate(args) -> int:
 
     for mode in args.exec_z or [None]:
         saved, res, eval_seed = evaluate_saved(
-            args.run_dir, args.episodes, mode, args.eval_action, args.eval_seed
+            args.run_dir,
+            args.episodes,
+            mode,
+            args.eval_action,
+            args.eval_seed,
+            env=args.env,
+            trust_env=args.trust_env,
         )
         t = saved.config.train
         record = {
@@ -301,11 +327,43 @@ def main(argv: list[str] | None = None) -> int:
     commands["sweep"] = cmd_sweep
     commands["report"] = cmd_report
     commands["baseline"] = cmd_baseline
+    return run_command(commands[args.command], args)
+
+
+def run_command(command, args) -> int:
+    """``command(args)`` with every expected failure as one line on stderr and its status.
+
+    ValueError (configuration, run directory, file contents), OSError (a file
+    that cannot be read or written) and MemoryError exit 2; a non-finite
+    stop exits 1; Ctrl-C exits 130, after the checkpoint training writes at
+    the step it stopped at (interrupt.Interrupted).
+    """
+    name = f"vm3ac {args.command}"
     try:
-        return commands[args.command](args)
-    except ValueError as e:
-        print(f"vm3ac {args.command}: error: {e}", file=sys.stderr)
+        return command(args)
+    except (ValueError, OSError) as e:
+        print(f"{name}: error: {one_line(e)}", file=sys.stderr)
+        return EXIT_CONFIG
+    except MemoryError as e:
+        detail = f" ({one_line(e)})" if str(e) else ""
+        print(
+            f"{name}: error: out of memory{detail}; reduce buffer_size, hidden or batch_size",
+            file=sys.stderr,
+        )
         return EXIT_CONFIG
     except FloatingPointError as e:
-        print(f"vm3ac {args.command}: {e}", file=sys.stderr)
+        print(f"{name}: {one_line(e)}", file=sys.stderr)
         return EXIT_STOPPED
+    except Interrupted as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        print(
+            f"{name}: interrupted (Ctrl-C); the last checkpoint, if any, is kept", file=sys.stderr
+        )
+        return EXIT_INTERRUPTED
+
+
+def one_line(e: BaseException) -> str:
+    """The message of ``e`` on one line (an OSError's own text when it has one)."""
+    return " ".join(str(e).split()) or type(e).__name__

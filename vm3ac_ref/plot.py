@@ -60,8 +60,18 @@ def read_run(run_dir) -> tuple[str, np.ndarray, np.ndarray]:
     d = Path(run_dir)
     if not (d / CONFIG).is_file() or not (d / EVALS).is_file():
         raise ValueError(f"{d}: expected a run directory with {CONFIG} and {EVALS}")
-    algo = read_json(d / CONFIG)["algo"]["algo"]
-    header, values = read_csv(d / EVALS)  # (E, C)
+    try:
+        doc = read_json(d / CONFIG)
+    except ValueError as e:
+        raise ValueError(f"{d / CONFIG}: cannot read it as JSON ({e})") from None
+    algo = doc.get("algo") if isinstance(doc, dict) else None
+    algo = algo.get("algo") if isinstance(algo, dict) else None
+    if not isinstance(algo, str):
+        raise ValueError(f"{d / CONFIG}: expected the field algo.algo (the algorithm's name)")
+    try:
+        header, values = read_csv(d / EVALS)  # (E, C)
+    except ValueError as e:
+        raise ValueError(f"{d / EVALS}: expected a table of numbers with a header ({e})") from None
     if "step" not in header or "return_mean" not in header:
         raise ValueError(f"{d / EVALS}: expected columns step and return_mean, got {header}")
     return algo, values[:, header.index("step")], values[:, header.index("return_mean")]

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import vm3ac_ref
+from vm3ac_ref import rundir
 from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import ReplayBuffer
@@ -345,9 +346,12 @@ def read_checkpoint(out_dir) -> tuple[dict[str, np.ndarray], RunConfig]:
     """The arrays of ``out_dir/checkpoint.npz`` and the RunConfig saved in them."""
     out = Path(out_dir)
     if not (out / CHECKPOINT).is_file():
-        raise ValueError(f"no {CHECKPOINT} in {out}")
-    arrays = read_npz(out / CHECKPOINT)
-    return arrays, RunConfig.from_dict(from_json_array(arrays["meta"])["config"])
+        raise ValueError(rundir.no_checkpoint_message(out))
+    arrays, meta = rundir.read_checkpoint_file(out / CHECKPOINT, read_npz)  # D-184
+    try:
+        return arrays, RunConfig.from_dict(meta["config"])
+    except ValueError as e:
+        raise ValueError(f"{out / CHECKPOINT}: its configuration is invalid ({e})") from None
 
 
 def with_total_steps(config: RunConfig, total_steps: int | None) -> RunConfig:

@@ -501,16 +501,19 @@ def check_env_trusted(saved: str, given: str | None, trust: bool, source) -> Non
 
 
 # ------------------------------------------------------------- checkpoints
-def read_checkpoint_file(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]:
+def read_checkpoint_file(
+    path: str | os.PathLike, reader=read_npz
+) -> tuple[dict[str, np.ndarray], dict]:
     """``(arrays, meta)`` of a checkpoint, or a ValueError naming the file and the fault.
 
     Catches what a truncated or corrupted ``.npz`` raises (not a zip, a bad
     CRC, a damaged array header) and a missing or unreadable ``meta``.
+    ``reader(path)`` loads the arrays (``io.read_npz``).
     """
     path = Path(path)
     expected = "expected a checkpoint.npz written by vm3ac train"
     try:
-        arrays = read_npz(path)
+        arrays = reader(path)
     except FileNotFoundError:
         raise ValueError(f"{path}: no such checkpoint") from None
     except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from vm3ac_ref import interrupt, memory, rundir
 from vm3ac_ref._checks import NonFiniteError
 from vm3ac_ref.algorithms import RunConfig, algorithm_for
 from vm3ac_ref.batch import Dims
@@ -63,7 +64,7 @@ from vm3ac_ref.observe import (
 )
 from vm3ac_ref.run import (
     CHECKPOINT,
-    CONFIG,
+    CONFIG,  # noqa: F401 -- re-exported, T.CONFIG
     EVAL_COLUMNS,
     EVAL_HEADER,
     EVALS,
@@ -327,6 +328,7 @@ def run_loop(
     out: Path,
     progress: bool = False,
     observer: TrainObserver = NO_OBSERVER,
+    stop: interrupt.DeferredInterrupt | None = None,
 ) -> Run:
     """Advance ``run`` to ``total_steps`` with evaluations and checkpoints (module docstring).
 
@@ -335,6 +337,8 @@ def run_loop(
     the same seeds, as an uninterrupted one.  A ``FloatingPointError`` is
     re-raised naming the checkpoint that is kept.  ``observer`` sees every
     environment step, gradient step and episode end (:class:`TrainObserver`).
+    Once ``stop`` is requested (Ctrl-C), a checkpoint is written at the step
+    just completed and :class:`interrupt.Interrupted` raised (D-184).
     """
     t = run.config.train
     report = Progress(run, progress)
@@ -348,6 +352,9 @@ def run_loop(
             if t.checkpoint_every and run.step % t.checkpoint_every == 0:
                 save_checkpoint(run, out)
             report.update(run)
+            if stop is not None and stop.requested:  # Ctrl-C: a checkpoint here is exact
+                save_checkpoint(run, out)
+                raise interrupt.interrupted(run.step, out, t.env)
     except FloatingPointError as e:
         if run.checkpoint_step is None:
             kept = "no checkpoint had been written"
@@ -373,17 +380,22 @@ def _session(
     """One training session of :func:`train` or :func:`resume`, to ``total_steps``.
 
     Under the thread limits (D-153): builds the training and evaluation
-    environments, ``start(env)`` gives the run,
-    ``config.json`` is (re)written, :func:`run_loop` runs, and both
-    environments are closed whatever happens.
+    environments, checks the memory the run needs (D-184), ``start(env)``
+    gives the run, a new run's step-0 checkpoint is written before
+    ``config.json`` is (re)written (D-181), :func:`run_loop` runs with Ctrl-C
+    deferred to a step boundary, and both environments are closed whatever
+    happens.
     """
     with thread_limits(config):
         env, eval_env = factory(config), factory(config)
         try:
+            memory.check_memory(config, env_dims(env))  # before the run is allocated (D-184)
             run = start(env)
-            out.mkdir(parents=True, exist_ok=True)
+            if run.checkpoint_step is None:
+                save_checkpoint(run, out)  # step 0, before config.json (D-181)
             write_config(run, out)
-            return run_loop(run, env, eval_env, out, progress, observer)
+            with interrupt.DeferredInterrupt() as stop:
+                return run_loop(run, env, eval_env, out, progress, observer, stop)
         finally:
             env.close()
             eval_env.close()
@@ -396,12 +408,14 @@ def train(
     progress: bool = False,
     observer: TrainObserver = NO_OBSERVER,
 ) -> Run:
-    """Train a new run into ``out_dir`` (created; must not hold a run already).
+    """Train a new run into ``out_dir`` (created if needed; locked while training, D-180).
 
     Everything is validated before any work: ``config`` must be a RunConfig
     (build it with :func:`vm3ac_ref.config.resolve_config`), its environment
     must be registered (unless ``env_factory`` is given), and ``out_dir``
-    must not contain a checkpoint or config.  ``env_factory(config)`` builds
+    must be new, empty, or hold only the config.json of this same
+    configuration (a run that died before its first checkpoint, D-181); it
+    is checked under its lock.  ``env_factory(config)`` builds
     an ArrayEnv (the registry's ``make_array_env`` with the run's
     ``env_kwargs`` by default, D-174); ``observer`` sees the loop
     (:class:`TrainObserver`).
@@ -411,12 +425,11 @@ def train(
     if env_factory is None:
         check_env_name(config.train.env)
     out = Path(out_dir)
-    for name in (CHECKPOINT, CONFIG):
-        if (out / name).exists():
-            raise ValueError(f"out_dir: {out / name} exists; resume the run or choose another")
     factory = env_factory or default_env_factory
     start = lambda env: new_run(config, env_dims(env))  # noqa: E731
-    return _session(config, factory, out, progress, start, observer)
+    with rundir.writing(out, create=True):  # the lock before any check (D-180)
+        rundir.check_new_run(out, config.to_dict())  # D-181
+        return _session(config, factory, out, progress, start, observer)
 
 
 def resume(
@@ -425,23 +438,33 @@ def resume(
     env_factory: EnvFactory | None = None,
     progress: bool = False,
     observer: TrainObserver = NO_OBSERVER,
+    env: str | None = None,
+    trust_env: bool = False,
 ) -> Run:
     """Continue the run in ``out_dir`` from its checkpoint up to ``total_steps`` (D-95).
 
     The configuration is the checkpoint's; ``total_steps`` may replace its
     budget, the only field a resume may change, since any other change would
-    break exact continuation (D-98).
+    break exact continuation (D-98).  Under the run directory's lock
+    (D-180), ``config.json`` must agree with the checkpoint (D-182), and a
+    ``module:attr`` environment named in the checkpoint is built only when
+    ``env`` names it again, ``trust_env`` is True or ``env_factory`` is
+    given (D-183).
     """
     out = Path(out_dir)
-    arrays, saved = read_checkpoint(out)
-    config = with_total_steps(saved, total_steps)
-    factory = env_factory or default_env_factory
-    # The loaded arrays are handed over and dropped once the run is rebuilt (its buffer is a
-    # copy), so a resumed run holds one replay buffer, not two (issue 13 item 13).
-    loaded = [arrays]
-    del arrays
-    start = lambda env: run_from_arrays(loaded.pop(), config, env)  # noqa: E731
-    return _session(config, factory, out, progress, start, observer)
+    with rundir.writing(out, create=False):
+        arrays, saved = read_checkpoint(out)
+        config = with_total_steps(saved, total_steps)
+        rundir.check_resume_config(out, saved.to_dict())
+        trusted = trust_env or env_factory is not None
+        rundir.check_env_trusted(saved.train.env, env, trusted, out / CHECKPOINT)
+        factory = env_factory or default_env_factory
+        # The loaded arrays are handed over and dropped once the run is rebuilt (its buffer is a
+        # copy), so a resumed run holds one replay buffer, not two (issue 13 item 13).
+        loaded = [arrays]
+        del arrays
+        start = lambda e: run_from_arrays(loaded.pop(), config, e)  # noqa: E731
+        return _session(config, factory, out, progress, start, observer)
 
 
 # ----------------------------------------------------------- saved policies
@@ -452,6 +475,8 @@ def evaluate_saved(
     eval_action: str | None = None,
     eval_seed: int | None = None,
     env_factory: EnvFactory | None = None,
+    env: str | None = None,
+    trust_env: bool = False,
 ) -> tuple[SavedPolicy, EvalResult, int]:
     """Evaluate the checkpoint of ``out_dir``: ``(policy, result, eval_seed)``.
 
@@ -459,10 +484,13 @@ def evaluate_saved(
     run's own settings the result reproduces the last row of evals.csv when
     the checkpoint was written at that step (D-93, D-173).  The environment
     is built as the run's (its ``env`` and ``env_kwargs``, D-174) unless
-    ``env_factory`` is given.
+    ``env_factory`` is given; a ``module:attr`` environment only when
+    ``env`` names it again or ``trust_env`` is True (D-183).
     """
     saved = load_policy(out_dir)
     t = saved.config.train
+    trusted = trust_env or env_factory is not None
+    rundir.check_env_trusted(t.env, env, trusted, Path(out_dir) / CHECKPOINT)
     key = t.eval_seed if eval_seed is None else int(eval_seed)
     if key < 0:
         raise ValueError(f"eval_seed: expected >= 0, got {key}")

@@ -82,7 +82,14 @@ def make_parallel_env(name: str, **kwargs) -> ParallelEnv:
         module, preset = REGISTRY[registry_name]
         return importlib.import_module(module).parallel_env(**{**preset, **kwargs})
     if ":" in name:
-        return _checked(name, _import_factory(name)(**kwargs))
+        factory = _import_factory(name)
+        try:
+            env = factory(**kwargs)
+        except TypeError as error:  # e.g. "math:sqrt": not a factory of this signature
+            raise ValueError(
+                f"{name!r}: calling it as a ParallelEnv factory failed ({error})"
+            ) from error
+        return _checked(name, env)
     if "/" in name and hasattr(pettingzoo, "make"):
         return _checked(name, _make_registered(name, kwargs))
     raise ValueError(
