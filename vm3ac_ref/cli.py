@@ -4,10 +4,11 @@
 
     vm3ac train --env cn3 --algo vm3ac --steps 200000 --seed 0 --out runs/x \\
                 [--set field=value ...] [--quiet]
-    vm3ac train --resume runs/x [--steps N] [--quiet]
+    vm3ac train --resume runs/x [--steps N] [--env NAME | --trust-env] [--quiet]
     vm3ac train --env mpe2:simple_spread_v4 --env-set continuous_actions=True N=3 ...
     vm3ac evaluate runs/x [--episodes M] [--exec-z zero shared_seed independent]
                           [--eval-action sample|mean] [--eval-seed K]
+                          [--env NAME | --trust-env]
     vm3ac plot runs/* --out curves.png [--title T]
     vm3ac golden export | compare ...   (vm3ac_ref.golden)
     vm3ac sweep SPEC.toml [--jobs K] [--backend local|ray] [--dry-run]   (vm3ac_ref.sweep)
@@ -26,8 +27,13 @@ field the algorithm does not have (``z_dim`` for MADDPG) is an error
 (D-141), and so is a field given both by ``--set`` and by its flag
 (``--env``, ``--algo``, ``--steps``, ``--seed``).  ``vm3ac train`` computes in
 float32 unless ``--set dtype=float64`` (D-175).
-Configuration errors exit with status 2 before any work; a training run stopped by a
-non-finite value exits with status 1.  ``evaluate`` prints one JSON object
+Errors are one line on stderr: configuration, run-directory and file errors
+exit with status 2 before any work (D-184); a training run stopped by a
+non-finite value exits with status 1; Ctrl-C during training writes a
+checkpoint at that step and exits with status 130.  A run directory is
+locked while a process trains in it (D-180); a ``module:attr`` environment
+named in a checkpoint is imported only when ``--env`` names it again or with
+``--trust-env`` (D-183).  ``evaluate`` prints one JSON object
 per execution mode on stdout; its ``return`` field says what a return is:
 the sum over the episode's steps of the mean reward over agents (D-92).
 ``--env-set`` values are constructor arguments of the environment, read as
