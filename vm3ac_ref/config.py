@@ -412,9 +412,14 @@ class TrainConfig:
     eval_action : str
         ``sample`` (Algorithm 1) or ``mean`` (tanh of the mean).
     checkpoint_every : int
-        Environment steps between checkpoints (0 = only at the end).
+        Environment steps between checkpoints; a run also writes one at step 0
+        and one at the end (0 = only those, D-181).
     blas_threads : int
         BLAS threads during training (threadpoolctl); 1 by default (design.md).
+        Part of the run's identity: the thread count changes the order of
+        floating-point sums, so with 2x128 networks 2 threads give different
+        (valid) numbers than 1; a resume refuses a config.json whose value
+        differs from the checkpoint's (D-182).
     eval_seed : int
         Which fixed set of evaluation starts (reset seeds and the agents' own
         seeds) every evaluation of the run uses: set ``eval_seed`` of the

@@ -411,7 +411,7 @@ def train(
     """Train a new run into ``out_dir`` (created if needed; locked while training, D-180).
 
     Everything is validated before any work: ``config`` must be a RunConfig
-    (build it with :func:`vm3ac_ref.config.resolve_config`), its environment
+    (build it with :func:`vm3ac_ref.algorithms.resolve_config`), its environment
     must be registered (unless ``env_factory`` is given), and ``out_dir``
     must be new, empty, or hold only the config.json of this same
     configuration (a run that died before its first checkpoint, D-181); it
