@@ -89,20 +89,27 @@ def test_a_lock_file_without_a_holder_is_taken_over(tmp_path):
         assert lock.stale_holder["pid"] == 999999999
 
 
-def test_a_locked_but_unlinked_lock_file_does_not_block_the_next_writer(tmp_path):
+def test_a_writer_that_opened_the_file_before_its_release_checks_it_is_still_the_lock(
+    tmp_path, monkeypatch
+):
     first = rundir.RunLock(tmp_path).acquire()
-    old = os.open(tmp_path / rundir.LOCK, os.O_RDWR)  # opened before the release unlinks it
+    early = os.open(tmp_path / rundir.LOCK, os.O_RDWR)  # opened before the release unlinks it
     first.release()
-    try:
-        import fcntl
+    third = rundir.RunLock(tmp_path).acquire()  # creates and locks a new file at the path
+    second = rundir.RunLock(tmp_path)
+    real_open, opened = second._open, []
 
-        fcntl.flock(old, fcntl.LOCK_EX | fcntl.LOCK_NB)  # the unlinked file's lock
-        with rundir.RunLock(tmp_path) as second:  # locks a new file at the path
-            assert second.held
-            with pytest.raises(rundir.RunDirLocked):
-                rundir.RunLock(tmp_path).acquire()
-    finally:
-        os.close(old)
+    def open_early_then_real():  # the race: the first open got the file being unlinked
+        opened.append(len(opened))
+        return early if len(opened) == 1 else real_open()
+
+    monkeypatch.setattr(second, "_open", open_early_then_real)
+    # flock on the unlinked file succeeds, but it is no longer the path's file: the
+    # second writer tries the current one, which the third holds
+    with pytest.raises(rundir.RunDirLocked, match=rf"process {os.getpid()}"):
+        second.acquire()
+    assert len(opened) == 2 and not second.held and third.held
+    third.release()
 
 
 # --------------------------------------------------------- what a directory is
