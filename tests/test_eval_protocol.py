@@ -198,7 +198,12 @@ def test_env_set_round_trips_through_config_json_resume_and_evaluate(tmp_path, c
     assert cli.main(cli_train(tmp_path / "half", 10, env_set)) == 0
     doc = read_json(tmp_path / "half" / "config.json")
     assert doc["train"]["env_kwargs"] == {"n_agents": 3, "horizon": 4}
-    assert cli.main(["train", "--resume", str(tmp_path / "half"), "--steps", "20", "--trust-env", "--quiet"]) == 0
+    assert (
+        cli.main(
+            ["train", "--resume", str(tmp_path / "half"), "--steps", "20", "--trust-env", "--quiet"]
+        )
+        == 0
+    )
     a, b = read_npz(tmp_path / "full" / T.CHECKPOINT), read_npz(tmp_path / "half" / T.CHECKPOINT)
     for k in a:
         if k.startswith(("state/", "buffer/")):
@@ -254,3 +259,16 @@ def test_a_completed_run_is_readable_from_config_json_and_evals_csv_alone(tmp_pa
     assert T.RunConfig.from_dict(doc) == cfg
     algo, steps, returns = plot.read_run(run_dir)
     assert algo == "vm3ac" and steps.tolist() == [0, 5, 10, 15, 20] and returns.shape == (5,)
+
+
+def test_evaluating_a_checkpoint_runs_only_the_asked_action_and_reproduces_its_column(tmp_path):
+    cfg = tiny("cn3", total_steps=10, warmup_steps=4, eval_every=10, eval_episodes=2)
+    T.train(cfg, tmp_path / "r")
+    header, rows = read_csv(tmp_path / "r" / T.EVALS)
+    for action, prefix in (("mean", "mean_action"), ("sample", "sampled")):
+        made = []
+        _, res, _ = T.evaluate_saved(
+            tmp_path / "r", eval_action=action, env_factory=recording_factory(made)
+        )
+        assert made[0].seeds == expected_reset_seeds(0, 0, 2)  # one execution, 2 episodes
+        assert res.mean == rows[-1, header.index(f"{prefix}_return_mean")]

@@ -217,20 +217,22 @@ def evaluate_actions(
     episodes: int,
     exec_z: str = "zero",
     params: Mapping[str, FlatParams] | None = None,
+    actions: tuple[str, ...] = EVAL_ACTIONS,
 ) -> dict[str, EvalResult]:
-    """:func:`evaluate_policy` with each action of ``EVAL_ACTIONS``, from the same ``seeds``.
+    """:func:`evaluate_policy` with each action of ``actions``, from the same ``seeds``.
 
-    Both executions start from the same reset seeds and build the same
+    Every execution starts from the same reset seeds and builds the same
     agents' generators, so they differ only in how the action is taken
-    (D-173).  A deterministic policy (MADDPG, D-146) acts the same way in
-    both, so it is executed once and its result reported for both.
+    (D-173).  A deterministic policy (MADDPG, D-146) acts the same way
+    whatever the action, so it is executed once and its result reported for
+    each.
     """
-    run = {a: None for a in EVAL_ACTIONS}
-    for action in EVAL_ACTIONS:
-        if algorithm_for(cfg).deterministic_policy and action != EVAL_ACTIONS[0]:
-            run[action] = run[EVAL_ACTIONS[0]]  # D-146: mu(o) either way
+    out: dict[str, EvalResult] = {}
+    for action in actions:
+        if out and algorithm_for(cfg).deterministic_policy:
+            out[action] = next(iter(out.values()))  # D-146: mu(o) either way
             continue
-        run[action] = evaluate_policy(
+        out[action] = evaluate_policy(
             env, actor, cfg, dims, seeds, episodes, exec_z, action, params=params
         )
-    return run
+    return out

@@ -230,11 +230,12 @@ def evaluate_actor(
     eval_seed: int | None = None,
     episodes: int | None = None,
     exec_z: str | None = None,
+    actions: tuple[str, ...] = EVAL_ACTIONS,
 ) -> dict[str, EvalResult]:
     """Decentralized execution of ``params["actor"]`` from evaluation starts ``eval_seed``.
 
-    One result per action of ``EVAL_ACTIONS`` (``"mean"``, ``"sample"``),
-    both from the same starts and agents' seeds (D-173).  The seeds are
+    One result per action of ``actions`` (``"sample"``, ``"mean"``), all
+    from the same starts and agents' seeds (D-173).  The seeds are
     those of key ``eval_seed`` of the run seed's evaluation stream (D-93);
     ``eval_seed``, ``episodes`` and ``exec_z`` default to the run's
     ``eval_seed``, ``eval_episodes`` and ``exec_z``.  ``params`` is the
@@ -253,6 +254,7 @@ def evaluate_actor(
         t.eval_episodes if episodes is None else episodes,
         exec_z or t.exec_z,
         params=params,
+        actions=actions,
     )
 
 
@@ -506,7 +508,7 @@ def evaluate_saved(
                     f"evaluate: environment dims {env_dims(env)} != saved {saved.dims}"
                 )
             results = evaluate_actor(
-                saved.config, saved.dims, saved.state.params, env, key, episodes, exec_z
+                saved.config, saved.dims, saved.state.params, env, key, episodes, exec_z, (action,)
             )
         finally:
             env.close()
