@@ -179,3 +179,22 @@ def test_the_command_line_refuses_a_checkpoint_with_a_negative_step(tmp_path, ca
     assert cli.main(["train", "--resume", str(out), "--steps", "8", "--quiet"]) == cli.EXIT_CONFIG
     err = capsys.readouterr().err
     assert "checkpoint step: expected an int >= 0, got -5" in err and len(err.splitlines()) == 1
+
+
+def test_saving_a_checkpoint_makes_no_copy_of_the_buffer(tmp_path):
+    cfg = resolve_config("cn3", "vm3ac", {**TINY, "buffer_size": 80_000})
+    env = R.default_env_factory(cfg)
+    run = R.new_run(cfg, R.env_dims(env))
+    env.close()
+    run.buffer.size = run.buffer.ptr = run.buffer.capacity  # a full buffer (zeros)
+    run.state = run.state.__class__(run.state.params, run.state.target, run.state.adam, 0)
+    filled = sum(v.nbytes for v in run.buffer.arrays.values())
+    tracemalloc.start()
+    try:
+        R.save_checkpoint(run, tmp_path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert filled > 64 * 2**20 and peak < filled / 2
+    saved = read_npz(tmp_path / R.CHECKPOINT)
+    assert saved["buffer/obs"].shape == run.buffer.arrays["obs"].shape

@@ -186,12 +186,14 @@ class ReplayBuffer:
         """The filled part of every field plus ``capacity``, ``ptr``, ``size`` (for checkpoints).
 
         Before the ring wraps the filled part is slots ``[0, size)``; after,
-        it is every slot, and ``ptr`` says where the oldest one is.
+        it is every slot, and ``ptr`` says where the oldest one is.  The
+        fields are views of the buffer, not copies (a checkpoint streams them
+        to disk, issue 13 item 13): use them before the buffer changes.
         """
         out = {"capacity": np.array(self.capacity), "ptr": np.array(self.ptr)}
         out["size"] = np.array(self.size)
         for k, v in self.arrays.items():
-            out[k] = v[:, : self.size].copy() if k in AGENT_FIELDS else v[: self.size].copy()
+            out[k] = v[:, : self.size] if k in AGENT_FIELDS else v[: self.size]
         return out
 
     @classmethod
