@@ -12,7 +12,7 @@ from vm3ac_ref import train as T
 from vm3ac_ref.envs.navigation import parallel_env as navigation
 from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.seeding import child_seed, execution_seeds, stream_seed
-from vm3ac_ref.sweep import _resolve_config
+from vm3ac_ref.sweep_spec import _resolve_config
 
 EPISODES = 10
 POLICIES = ("random", "zero", "script")
