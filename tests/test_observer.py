@@ -63,6 +63,9 @@ def test_every_update_is_shown_with_the_inputs_and_states_it_used(tmp_path, algo
         for name, buf in again.params.items():
             assert np.array_equal(buf.flat, e.after.params[name].flat), name
         assert float(np.mean(e.record["loss_q"])) == e.info["loss_q"]
+        grads, _ = alg.module.compute_gradients(e.before, e.batch, e.noise, cfg.algo, run.dims)
+        for name, g in grads.items():  # the gradients Adam applied
+            assert np.array_equal(g.flat, e.grads[name].flat), name
     assert not rec.ends and rec.updates[-1].after is run.state
 
 

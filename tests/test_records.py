@@ -163,10 +163,13 @@ def test_update_step_recorded_is_update_step_plus_its_record(algo):
         state = mod.init_state(np.random.default_rng(1), dims, cfg)
         noise = mod.sample_noise(np.random.default_rng(2), 5, dims, cfg)
     new, info = mod.update_step(state, batch, noise, cfg, dims)
-    new_r, info_r, rec = mod.update_step_recorded(state, batch, noise, cfg, dims)
+    new_r, info_r, rec, grads = mod.update_step_recorded(state, batch, noise, cfg, dims)
     assert info_r == info
     for k in new.params:
         np.testing.assert_array_equal(new_r.params[k].flat, new.params[k].flat)
     np.testing.assert_array_equal(new_r.target.flat, new.target.flat)
-    _, rec2 = mod.compute_gradients(state, batch, noise, cfg, dims)
+    grads2, rec2 = mod.compute_gradients(state, batch, noise, cfg, dims)
     np.testing.assert_array_equal(rec.loss_q, rec2.loss_q)
+    assert set(grads) == set(grads2)
+    for k in grads:  # the gradients Adam applied
+        np.testing.assert_array_equal(grads[k].flat, grads2[k].flat)

@@ -133,9 +133,9 @@ def test_evals_rows_hold_mean_losses_since_the_previous_row(tmp_path, monkeypatc
     real = algorithms.ALGORITHMS["vm3ac"]
 
     def recording(*args):
-        state, info, record = real.update_step_recorded(*args)
+        state, info, record, grads = real.update_step_recorded(*args)
         seen.append((args[0].n_updates, info))
-        return state, info, record
+        return state, info, record, grads
 
     patched = dataclasses.replace(real, update_step_recorded=recording)
     monkeypatch.setitem(algorithms.ALGORITHMS, "vm3ac", patched)

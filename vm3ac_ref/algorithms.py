@@ -12,7 +12,7 @@ Each algorithm is one module with the API of :mod:`vm3ac_ref.update`:
 ``init_state(rng, dims, cfg)``                            networks, targets, Adam moments
 ``sample_noise(rng, B, dims, cfg)``                       the random numbers of one update
 ``update_step(state, batch, noise, cfg, dims)``           one gradient step, ``(state, info)``
-``update_step_recorded(state, batch, noise, cfg, dims)``  the same, ``(state, info, record)``
+``update_step_recorded(state, batch, noise, cfg, dims)``  the same, ``(state, info, record, grads)``
 ``polyak_targets(state, cfg)``                            the target update
 ``policy_act(actor, obs, z, eps, cfg, dims, mean)``       actions ``(N, B, A)``
 ``state_to_arrays(state)`` / ``state_from_arrays(...)``   checkpoints

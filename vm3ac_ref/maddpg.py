@@ -260,12 +260,12 @@ def update_step(
     ``loss_actor``, ``q_mean`` (the actor's Q) and ``y_mean``; ``entropy`` and
     ``log_q`` are 0.0 (MADDPG has neither; keys kept for the loop's log).
     """
-    new, info, _ = update_step_recorded(state, batch, noise, cfg, dims)
+    new, info, _, _ = update_step_recorded(state, batch, noise, cfg, dims)
     return new, info
 
 
 def update_step_recorded(state: TrainState, batch: Batch, noise: Noise, cfg, dims: Dims):
-    """:func:`update_step` that also returns the step's :class:`MADDPGRecord` (for observers)."""
+    """:func:`update_step`, its :class:`MADDPGRecord` and gradients: ``(new, info, rec, grads)``."""
     B = check_batch(batch, dims, cfg.dtype)
     _check_empty_noise(noise, B, dims, cfg)
     grads, record = compute_gradients(state, batch, noise, cfg, dims)
@@ -273,7 +273,7 @@ def update_step_recorded(state: TrainState, batch: Batch, noise: Noise, cfg, dim
     info = {k: float(np.mean(record[k])) for k in ("loss_q", "loss_actor")}
     info.update(q_mean=float(np.mean(record.q_actor)), y_mean=float(np.mean(record.y)))
     info.update(loss_v=0.0, entropy=0.0, log_q=0.0)
-    return new, info, record
+    return new, info, record, grads
 
 
 def _check_empty_noise(noise: Noise, batch_size: int, dims: Dims, cfg: MADDPGConfig) -> None:

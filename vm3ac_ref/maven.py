@@ -368,12 +368,12 @@ def update_step(state: TrainState, batch: MAVENBatch, noise: Noise, cfg: MAVENCo
     ``loss_mi``, ``v_hat``, ``q_hat``.  The ``latent`` buffer is not moved
     here (see :func:`on_episode_end`).
     """
-    new, info, _ = update_step_recorded(state, batch, noise, cfg, dims)
+    new, info, _, _ = update_step_recorded(state, batch, noise, cfg, dims)
     return new, info
 
 
 def update_step_recorded(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, dims: Dims):
-    """:func:`update_step` that also returns the step's :class:`MAVENRecord` (for observers)."""
+    """:func:`update_step`, its :class:`MAVENRecord` and gradients: ``(new, info, rec, grads)``."""
     B = check_maven_batch(batch, dims, cfg)
     check_float_array(noise.eps, "noise.eps", dtype=cfg.dtype)
     check_shape(noise.eps, "noise.eps", (dims.n_agents, B, dims.act_dim), "NBA")
@@ -381,7 +381,7 @@ def update_step_recorded(state: TrainState, batch: MAVENBatch, noise: Noise, cfg
     info = {k: float(np.mean(rec[k])) for k in ("loss_v", "loss_q", "loss_actor", "loss_mi")}
     info.update(entropy=-float(np.mean(rec.log_pi)), log_q=float(np.mean(rec.log_q)))
     info.update(v_hat=float(np.mean(rec.v_hat)), q_hat=float(np.mean(rec.q_hat)))
-    return apply_gradients(state, grads, cfg), info, rec
+    return apply_gradients(state, grads, cfg), info, rec, grads
 
 
 def apply_gradients(state: TrainState, grads, cfg: MAVENConfig) -> TrainState:

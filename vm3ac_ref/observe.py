@@ -65,7 +65,7 @@ class UpdateEvent:
     algorithm's step record (the third value of its
     ``update_step_recorded``: the values the losses computed, in
     :mod:`vm3ac_ref.records`); ``grads`` the gradients the step applied
-    (``{optimizer: FlatParams}``) when the algorithm returns them.
+    (``{optimizer: FlatParams}``, its fourth value).
     """
 
     step: int
@@ -77,7 +77,7 @@ class UpdateEvent:
     after: Any
     info: Mapping[str, Any]
     record: Any
-    grads: Any = None
+    grads: Any
 
 
 @dataclass(frozen=True)

@@ -171,7 +171,8 @@ def update_block(run: Run, observer: TrainObserver = NO_OBSERVER) -> None:
         noise = alg.sample_noise(run.rngs["update"], B, run.dims, cfg)
         before, u = run.state, run.state.n_updates
         try:
-            run.state, info, record = alg.update_step_recorded(before, batch, noise, cfg, run.dims)
+            step = alg.update_step_recorded(before, batch, noise, cfg, run.dims)
+            run.state, info, record, grads = step
         except NonFiniteError as e:  # an input check inside the step (D-192)
             agent = f", agent {e.index[0]}" if e.index else ""
             raise FloatingPointError(
@@ -183,7 +184,9 @@ def update_block(run: Run, observer: TrainObserver = NO_OBSERVER) -> None:
         run.loss_sums += np.array([info[k] for k in LOSS_KEYS], dtype=np.float64)
         run.loss_count += 1
         if observer is not NO_OBSERVER:
-            event = UpdateEvent(run.step, u, idx, batch, noise, before, run.state, info, record)
+            event = UpdateEvent(
+                run.step, u, idx, batch, noise, before, run.state, info, record, grads
+            )
             observer.on_update(run, event)
 
 

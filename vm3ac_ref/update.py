@@ -186,16 +186,20 @@ def update_step(
     ``loss_v``, ``loss_q``, ``loss_actor``, ``entropy`` (``-mean log pi``),
     ``log_q`` (``mean M^i``), ``v_hat``, ``q_hat``.
     """
-    new, info, _ = update_step_recorded(state, batch, noise, cfg, dims)
+    new, info, _, _ = update_step_recorded(state, batch, noise, cfg, dims)
     return new, info
 
 
 def update_step_recorded(
     state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
-) -> tuple[TrainState, dict[str, float], StepRecord]:
-    """:func:`update_step` that also returns the step's :class:`StepRecord` (for observers)."""
+) -> tuple[TrainState, dict[str, float], StepRecord, dict]:
+    """:func:`update_step` that also returns the step's :class:`StepRecord` and gradients.
+
+    ``(new_state, info, record, grads)``, ``grads`` as :func:`compute_gradients`
+    returns them (what Adam applied), for observers of the loop (D-194).
+    """
     grads, record = compute_gradients(state, batch, noise, cfg, dims)  # validates the inputs
-    return apply_gradients(state, grads, cfg), step_info(record), record
+    return apply_gradients(state, grads, cfg), step_info(record), record, grads
 
 
 # --------------------------------------------------------------- execution
