@@ -183,12 +183,7 @@ class TraceObserver(TrainObserver):
     def on_update(self, run, event) -> None:
         u, prefix = event.update, f"update/{event.update}/"
         record.add_replay(self.trace, prefix, u, event.indices, event.step)
-        grads = getattr(event, "grads", None)
-        if grads is None:  # TEMPORARY until UpdateEvent carries grads: recomputed
-            grads, _ = algorithm_for(self.cfg).module.compute_gradients(
-                event.before, event.batch, event.noise, self.cfg, run.dims
-            )
-        update = (grads, event.record, event.after)
+        update = (event.grads, event.record, event.after)
         record.trace_update(self.trace, prefix, u, event.before, event.batch, event.noise,
                             update, self.cfg)  # fmt: skip
 
