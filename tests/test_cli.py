@@ -63,7 +63,12 @@ def test_train_writes_the_resolved_config_and_evaluation_rows(tmp_path):
 
 def test_resume_via_cli_equals_training_straight_through(tmp_path):
     assert cli.main(train_args(tmp_path / "a", steps=30)) == 0
-    assert cli.main(["train", "--resume", str(tmp_path / "a"), "--steps", "60", "--trust-env", "--quiet"]) == 0
+    assert (
+        cli.main(
+            ["train", "--resume", str(tmp_path / "a"), "--steps", "60", "--trust-env", "--quiet"]
+        )
+        == 0
+    )
     assert cli.main(train_args(tmp_path / "b", steps=60)) == 0
     a, b = read_npz(tmp_path / "a" / T.CHECKPOINT), read_npz(tmp_path / "b" / T.CHECKPOINT)
     for k in a:
@@ -151,7 +156,12 @@ def test_a_field_the_algorithm_does_not_have_exits_2(tmp_path, capsys, algo, pai
 @pytest.mark.parametrize("algo", ["maddpg", "maven"])
 def test_baselines_train_resume_and_evaluate_via_the_cli(tmp_path, capsys, algo):
     assert cli.main(train_args(tmp_path / "a", steps=20, algo=algo)) == 0
-    assert cli.main(["train", "--resume", str(tmp_path / "a"), "--steps", "40", "--trust-env", "--quiet"]) == 0
+    assert (
+        cli.main(
+            ["train", "--resume", str(tmp_path / "a"), "--steps", "40", "--trust-env", "--quiet"]
+        )
+        == 0
+    )
     assert cli.main(train_args(tmp_path / "b", steps=40, algo=algo)) == 0
     a, b = read_npz(tmp_path / "a" / T.CHECKPOINT), read_npz(tmp_path / "b" / T.CHECKPOINT)
     assert set(a) == set(b)
@@ -160,7 +170,12 @@ def test_baselines_train_resume_and_evaluate_via_the_cli(tmp_path, capsys, algo)
             assert np.array_equal(a[k], b[k]), k
     assert read_json(tmp_path / "a" / "config.json")["algo"]["algo"] == algo
     capsys.readouterr()
-    assert cli.main(["evaluate", str(tmp_path / "a"), "--trust-env", "--exec-z", "zero", "independent"]) == 0
+    assert (
+        cli.main(
+            ["evaluate", str(tmp_path / "a"), "--trust-env", "--exec-z", "zero", "independent"]
+        )
+        == 0
+    )
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     _, rows = read_csv(tmp_path / "a" / "evals.csv")
     assert [r["exec_z"] for r in lines] == ["zero", "independent"]
@@ -178,7 +193,10 @@ def test_evaluate_prints_one_json_line_per_mode(tmp_path, capsys):
     assert default["step"] == 40 and default["eval_seed"] == 0
     assert default["return_mean"] == rows[-1, 2]  # the last in-training evaluation, reproduced
     modes = ["zero", "shared_seed", "independent"]
-    assert cli.main(["evaluate", str(out), "--env", PRODUCT, "--episodes", "3", "--exec-z", *modes]) == 0
+    assert (
+        cli.main(["evaluate", str(out), "--env", PRODUCT, "--episodes", "3", "--exec-z", *modes])
+        == 0
+    )
     lines = [json.loads(s) for s in capsys.readouterr().out.splitlines()]
     assert [r["exec_z"] for r in lines] == modes and {r["episodes"] for r in lines} == {3}
 
