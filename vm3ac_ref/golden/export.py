@@ -191,7 +191,10 @@ class TraceObserver(TrainObserver):
         if self.family.name != "maven" or self.cfg.latent_policy != "learned":
             return
         info, ep = dict(event.info), event.episode
-        if "grads" not in info:  # TEMPORARY until on_episode_end's info carries them
+        if "grads" not in info:
+            # maven.on_episode_end's info does not carry p_omega, the gradient and R
+            # yet: the same functions on the same inputs, once more (bitwise equal;
+            # open item of D-188).  Once it does, its values are used instead.
             from vm3ac_ref import maven
             from vm3ac_ref._state import flatten_grads
 
