@@ -159,7 +159,7 @@ def state_joint(tables, prior: np.ndarray, s: int) -> np.ndarray:
 def agent_regularizer_from_definition(
     tables, prior, q_tables, i: int, beta: float, entropy_mode: str, mi_coef: str
 ) -> np.ndarray:
-    """``h_i(s)`` of eq:bellman2 from its definition (notes 1.1, 3.2), by scipy; ``(S,)``.
+    """``h_i(s)`` of eq:bellman2 from its definition (derivations 1.1, 3.2), by scipy; ``(S,)``.
 
     ``beta H(pi_bar^i(. | s))`` (``marginal``), ``beta sum_z p(z) H(pi^i(. | s, z))``
     (``conditional``) or 0 (``none``), plus ``c sum_{j != i} E_{p_s}[log q(a^j | a^i, s)

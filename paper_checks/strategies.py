@@ -1,6 +1,6 @@
 """Shared Hypothesis strategies: random finite Markov games with a policy, q and an objective.
 
-The ranges are those of notes Sec. 3.3, narrowed so that a drawn example is
+The ranges are those of derivations Sec. 3.3, narrowed so that a drawn example is
 never degenerate (issue 12): ``S`` in [1, 4], ``N`` in [2, 3], action counts
 in [2, 3], ``|Z|`` in [1, 3], ``gamma`` in [0.3, 0.99], ``beta`` in [0.05, 3]
 with a regulariser present (``entropy="none"`` is never drawn together with
@@ -29,7 +29,7 @@ from tabular.games import MarkovGame, random_game
 from tabular.information import VariationalQ, random_q
 from tabular.policies import LatentPolicy, random_policy
 
-# Full support for the random policies and q (notes 3.3): keeps log q bounded (E6).
+# Full support for the random policies and q (derivations 3.3): keeps log q bounded (E6).
 PROBABILITY_FLOOR = 1e-6
 MAX_GAMMA = 0.99
 MAX_BETA = 3.0
@@ -142,5 +142,5 @@ def with_degenerate_corners(*extra):
 
 
 def q_scale(q_values: np.ndarray) -> float:
-    """The scale ``1 + ||Q||_inf`` that relative tolerances multiply (notes 3.3)."""
+    """The scale ``1 + ||Q||_inf`` that relative tolerances multiply (derivations 3.3)."""
     return 1.0 + float(np.max(np.abs(q_values)))

@@ -1,18 +1,18 @@
-"""Sec. 3.1 / Fig. 3-4 (qualitative) in the coordination game of notes Sec. 3.7.
+"""Sec. 3.1 / Fig. 3-4 (qualitative) in the coordination game of derivations Sec. 3.7.
 
 Claim: a shared latent lets decentralised policies coordinate, which
 entropy-regularised independent play (MA-SAC) and VM3 without a latent
 (dim(z) = 0) cannot do at high temperature.  Game: one state, N agents,
 actions {A, B}, reward 1 iff all agree.  Same start marginal for every method
-(notes 3.7): ``|Z| = 1``: ``pi^k = (0.6, 0.4)``; ``|Z| = 2``:
+(derivations 3.7): ``|Z| = 1``: ``pi^k = (0.6, 0.4)``; ``|Z| = 2``:
 ``pi^k(.|z1) = (0.7, 0.3)``, ``pi^k(.|z2) = (0.5, 0.5)``, ``p(z) = (1/2, 1/2)``.
-Modified policy iteration, exact evaluation, solver of notes 3.4.
+Modified policy iteration, exact evaluation, solver of derivations 3.4.
 
-Expected outcomes, each from a derivation (notes 3.7), recomputed here:
+Expected outcomes, each from a derivation (derivations 3.7), recomputed here:
 
 * MA-SAC(beta): the soft best response ``p -> sigmoid((2p - 1) / beta)`` is a
   contraction for beta > 1/2, so play falls to ``p = 1/2``: reward 1/2.
-* VM3 with dim(z) = 0 is MA-SAC(beta / N) in a single-state game (notes 3.4):
+* VM3 with dim(z) = 0 is MA-SAC(beta / N) in a single-state game (derivations 3.4):
   uniform for beta = 1.2 (N = 2); for beta = 0.6 the coordinated soft
   equilibrium of MA-SAC(0.3), ``p^2 + (1 - p)^2`` with ``p = sigmoid((2p - 1) / 0.3)``
   solved here with ``scipy.optimize.brentq``.
@@ -21,7 +21,7 @@ Expected outcomes, each from a derivation (notes 3.7), recomputed here:
   executing with independent per-agent seeds gives ``1 / 2^(N-1)``, fixing z keeps 1.
 * Honest attribution: MA-SAC with a latent and marginal entropy (no MI term)
   also reaches 1; the practical convention (conditional entropy + stop-grad on
-  term (a)) loses it at beta = 1.2 (a finding of the notes, not a paper claim).
+  term (a)) loses it at beta = 1.2 (a finding of derivations 3.7, not a paper claim).
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from tabular.policies import LatentPolicy, execution_joint
 
 GAMMA = 0.9
 MAX_SWEEPS = 200
-# Notes 3.7 test tolerances: uniform play to 1e-9, the latent optimum to 1e-6,
+# Derivations 3.7 test tolerances: uniform play to 1e-9, the latent optimum to 1e-6,
 # the analytic MA-SAC(0.3) equilibrium to 1e-6 (brentq is exact to 1e-14).
 UNIFORM_TOL = 1e-9
 OPTIMUM_TOL = 1e-6
@@ -48,7 +48,7 @@ START_TWO = ((0.7, 0.3), (0.5, 0.5))
 
 
 def _start(n_agents, n_latents):
-    """The common start of notes 3.7 (same marginal 0.6 / 0.4 for every method)."""
+    """The common start of derivations 3.7 (same marginal 0.6 / 0.4 for every method)."""
     rows = np.array([START_ONE]) if n_latents == 1 else np.array(START_TWO)  # (Z, A)
     prior = np.full(n_latents, 1.0 / n_latents)  # (Z,)
     return LatentPolicy(tuple(rows[None].copy() for _ in range(n_agents)), prior)

@@ -1,11 +1,11 @@
 """Sec. 5.2 (dim(z) = 0 ablation) in the tabular theory: VM3 without a latent is MA-SAC(beta / N).
 
 With ``|Z| = 1`` and the paper's coefficient the exact joint step of
-eq:policy_improvement is ``softmax(Qbar_i / (beta / N))`` (notes 3.4, erratum
+eq:policy_improvement is ``softmax(Qbar_i / (beta / N))`` (derivations 3.4, erratum
 E1); in a single-state game ``Q_i`` differs between the two objectives only by
 a constant, so the whole trajectory of modified policy iteration equals that
 of MA-SAC (``mi_coef="none"``) at temperature ``beta / N``; likewise
-``stop_grad_a`` at ``|Z| = 1`` gives MA-SAC(beta) (notes 6, tabular
+``stop_grad_a`` at ``|Z| = 1`` gives MA-SAC(beta) (derivations 6, tabular
 counterparts).  In a Markov game VM3's values contain the state-dependent
 shaping ``-(beta/N) sum_{j!=i} H_j(s')``, and the trajectories differ.
 """

@@ -1,4 +1,4 @@
-"""Sec. 4.2 (Decentralized Execution) and Algorithm 1's z = 0 (notes 1.4 item 10, E13).
+"""Sec. 4.2 (Decentralized Execution) and Algorithm 1's z = 0 (derivations 1.4 item 10, E13).
 
 Claim (Sec. 4.2): giving every agent "the same Gaussian random sequence
 generator" and "the same seed ... only once in the beginning of the execution
@@ -154,7 +154,7 @@ def test_e13_shared_latent_coordinates_while_zero_and_independent_do_not():
     dims = env_dims(env)
     actor = e13_actor(cfg, dims)
     expected = {"shared_seed": e13_shared_expectation(), "independent": 0.0, "zero": 0.0}
-    assert 0.7 < expected["shared_seed"] < 0.76  # the notes' 0.731, recomputed
+    assert 0.7 < expected["shared_seed"] < 0.76  # the 0.731 of derivations E13, recomputed
     for phase, (mode, value) in enumerate(expected.items()):
         seeds = seeding.execution_seeds(STREAM, phase, dims.n_agents)
         res = E.evaluate_policy(env, actor, cfg, dims, seeds, MC_EPISODES, mode)

@@ -5,7 +5,7 @@ also depends on ``pi^i``.  Without a latent (|Z| = 1) the optimal q is the
 product of marginals, ``q*(a^j | a^i) = pi^j(a^j)``, ``q*(a^i | a^j) = pi^i(a^i)``, so
 ``max_q F_s = E[Qbar_i] + beta H_i - (beta/N) sum_{j != i} (H_i + H_j)`` and the
 joint ``(pi^i, q)`` step of eq:policy_improvement is ``softmax(Qbar_i / (beta/N))``:
-the net own-entropy temperature is ``beta/N = alpha`` (notes 1.1, 3.4, E1).
+the net own-entropy temperature is ``beta/N = alpha`` (derivations 1.1, 3.4, E1).
 With the stop-gradient of the practical actor (term (a) of eq:qxiiij held
 constant) it is ``softmax(Qbar_i / beta)``: MA-SAC(beta).  The consequence for
 whole trajectories (VM3 with |Z| = 1 follows MA-SAC(beta/N) in single-state

@@ -3,7 +3,7 @@
 A tanh output lies in (-1, 1), but the value targets of the paper's setting
 do not: with gamma = 0.99 (table:app1) a reward of 1 per step is worth 100.
 So V and Q must have linear heads; tanh is kept only where the target lies in
-(-1, 1): the policy squash and the mean mu_xi of q (notes 1.5 item 6).
+(-1, 1): the policy squash and the mean mu_xi of q (derivations 1.5 item 6).
 Checks: a tanh-headed MLP (``vm3ac_ref.nn.mlp_forward``) can never fit a
 target of 100 (loss >= (100 - 1)^2 / 2 for any weights); the exact soft value
 of the coordination game at gamma = 0.99 (``tabular.evaluation``, against the

@@ -4,7 +4,7 @@ Summing eq:lb_mi2 over the ordered pairs ``i != j`` gives the regulariser
 ``alpha (N - 1) sum_i H_i + alpha sum_i sum_{j != i} E log q(a^j | a^i)``; the
 paper writes ``alpha N`` in front of the entropies.  At the optimal ``q`` (the
 exact conditionals) the paper's regulariser therefore exceeds the MMI
-regulariser ``alpha sum_{i != j} I_ij`` by exactly ``alpha sum_i H_i`` (notes 1.1,
+regulariser ``alpha sum_{i != j} I_ij`` by exactly ``alpha sum_i H_i`` (derivations 1.1,
 E1); with ``alpha (N - 1)`` it equals it, and it stays below it for every ``q``.
 The ``alpha N`` form equals reading (C) of ``sum_{(i,j)}``: all ordered pairs
 including ``i = j``, with ``I(a^i; a^i) = H_i``.

@@ -4,7 +4,7 @@ Sec. 4.2 says decentralized execution can reproduce the training-time joint
 by giving every agent the same latent generator and seed; Algorithm 1 instead
 sets ``z_t = 0``.  With ``z = 0`` the agents' actions are conditionally
 independent given the observation, so whether they stay coordinated depends on
-where ``z = 0`` falls.  The notes' example (E13): ``a^k = tanh(3 z_1 + 0.3 eps^k)``,
+where ``z = 0`` falls.  The example of derivations E13: ``a^k = tanh(3 z_1 + 0.3 eps^k)``,
 ``r = a^1 a^2``.  Shared z: ``E[r] = E_z[g(z)^2]`` with ``g(z) = E_eps tanh(3z + 0.3 eps)``
 (about 0.731); independent z: ``E[r] = (E_z g(z))^2 = 0`` (g is odd); ``z = 0``:
 ``E[r] = g(0)^2 = E[tanh(0.3 eps)]^2 = 0`` by symmetry.  In the tabular
@@ -35,7 +35,7 @@ from vm3ac_ref.distributions import squashed_gaussian_sample
 from vm3ac_ref.evaluate import DecentralizedAgents
 from vm3ac_ref.seeding import execution_seeds
 
-SLOPE_Z, SIGMA_EPS = 3.0, 0.3  # a^k = tanh(SLOPE_Z z_1 + SIGMA_EPS eps^k), notes E13
+SLOPE_Z, SIGMA_EPS = 3.0, 0.3  # a^k = tanh(SLOPE_Z z_1 + SIGMA_EPS eps^k), derivations E13
 # 300 probabilists' Gauss-Hermite nodes: the integrand tanh(3z) has poles at z = +-i pi/6,
 # so convergence is geometric but slow; 300 nodes reach ~1e-8 (200 nodes: 6e-7).
 N_QUAD = 300

@@ -2,7 +2,7 @@
 
 ``pi(a | o) = E_z pi(a | o, z)`` is intractable; with ``L = 1`` the only
 implementable reading of ``log pi^i(a^i | o^i)`` is ``log pi(a | o, z)`` with the
-z that generated ``a`` (notes 1.5 item 1, D-62), whose negative mean is
+z that generated ``a`` (derivations 1.5 item 1, D-62), whose negative mean is
 ``H(a | z) = H(a) - I(a; z) <= H(a)``: the entropy bonus is under-estimated by
 the latent information.  With ``L > 1`` and the generating z as ``z^1``,
 ``-log (1/L) sum_l pi(a | z^l)`` keeps a lower bound on ``H(a)`` that rises with

@@ -3,15 +3,15 @@
 The proof writes ``-beta log pi^i(a_t^i|s_t) + beta/N sum log q^{(i,j)}(a_t^i, a_t^j, s_t)``
 inside ``gamma E_{s_{t+1}, a_{t+1}}[.]``; these terms come from ``V_i(s_{t+1})``
 and must be evaluated at ``t + 1``.  The corrected augmented reward is
-``r_pi(s,a) = r(s,a) + gamma sum_s' T(s'|s,a) h_i(s')`` (notes E2, Sec. 3.2).
+``r_pi(s,a) = r(s,a) + gamma sum_s' T(s'|s,a) h_i(s')`` (derivations E2, Sec. 3.2).
 The lemma is true; the operator the proof analyses has a different fixed point.
 
 Negative control on fixed seeds: the proof operator's own fixed point (a true
 fixed point: its residual is ~0) is far from ``Q^pi``, while the main-text
 operator eq:bellman reproduces ``Q^pi`` of the state-value route.  The distance
 is pinned, per instance, to the value this project's code gives for E2's
-operator (``r + gamma g_t + gamma P^pi Q``, notes E2), so another wrong operator
-fails the check too.  (notes E2 quotes 0.76 for an unrecorded 3-state instance;
+operator (``r + gamma g_t + gamma P^pi Q``, derivations E2), so another wrong operator
+fails the check too.  (derivations E2 quotes 0.76 for an unrecorded 3-state instance;
 these recorded instances give 3.434, 1.309 and 2.704.)
 """
 
@@ -35,7 +35,7 @@ from tabular.policies import random_policy
 
 # A linear solve of size S*K = 12 with kappa <= 19 is exact to ~1e-14 * scale.
 SOLVE_TOL = 1e-10
-# The violation must be unmistakable, far above any rounding (notes 3.3 item 5).
+# The violation must be unmistakable, far above any rounding (derivations 3.3 item 5).
 MIN_VIOLATION = 1e-3
 SEEDS = (0, 1, 2)
 # ||Q_wrong - Q^pi||_inf of each seed, measured with this project's code (issue 12).
@@ -46,7 +46,7 @@ PIN_RTOL = 1e-9
 
 
 def _instance(seed):
-    """A random 3-state, 2x2-action game with |Z| = 2 and random q (notes E2)."""
+    """A random 3-state, 2x2-action game with |Z| = 2 and random q (derivations E2)."""
     rng = np.random.default_rng(seed)
     game = random_game(rng, 3, (2, 2), 0.9, concentration=0.5)
     policy = random_policy(rng, 3, (2, 2), 2)

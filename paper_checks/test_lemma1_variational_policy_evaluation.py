@@ -3,7 +3,7 @@
 Claim: for fixed ``pi`` and ``q``, the modified Bellman operator ``T^pi`` of
 eq:bellman / eq:bellman2 is a gamma-contraction, ``Q^{k+1} = T^pi Q^k``
 converges to ``Q_i^pi`` of eq:value_function2 from any ``Q^0``.  Checked as
-facts on random finite games (notes Sec. 3.3, items 1-4):
+facts on random finite games (derivations Sec. 3.3, items 1-4):
 
 1. contraction of arbitrary pairs with ratio at most gamma;
 2. the ratio is attained by a constant shift (rows of ``P^pi`` sum to 1);
@@ -44,14 +44,14 @@ from tabular.evaluation import (
 )
 
 N_EXAMPLES = 40
-# Ratio slack of notes 3.3 item 1: the inequality is exact up to float64 rounding.
+# Ratio slack of derivations 3.3 item 1: the inequality is exact up to float64 rounding.
 RATIO_SLACK = 1e-12
 # Rounding of r + gamma E[V]: a few ulps of the operands' magnitude, which
 # matters only when gamma ||Q - Q'|| is itself below the ulp of r (tiny gamma).
 ULPS = 64 * np.finfo(np.float64).eps
 # Constant shift (item 2): sum_a pi(a|s) = 1 up to ~1e-15, times |c| + ||Q||.
 SHIFT_TOL = 1e-12
-# Geometric bound (item 3), notes 3.3: relative 1e-9 plus absolute 1e-10 * scale.
+# Geometric bound (item 3), derivations 3.3: relative 1e-9 plus absolute 1e-10 * scale.
 GEOMETRIC_REL = 1e-9
 GEOMETRIC_ABS = 1e-10
 N_GEOMETRIC_STEPS = 60
@@ -61,7 +61,7 @@ ITERATION_TOL = 1e-9
 ROUTES_TOL = 1e-9
 # Item 5: two linear solves of the same system, conditioned as above.
 DEFINITION_TOL = 1e-9
-# Magnitude of the arbitrary Q tables of item 1 (notes 3.3: up to 1e3).
+# Magnitude of the arbitrary Q tables of item 1 (derivations 3.3: up to 1e3).
 Q_MAGNITUDE = 1e3
 
 

@@ -4,7 +4,7 @@ Both expansion lines of the proof use ``+beta sum_{j!=i} log q_new^{(i,j)}``;
 the objective eq:policy_improvement has ``beta / N``.  With ``beta`` the
 proof's intermediate inequality
 ``V_i^old(s) <= E_new[Q_old - beta log pi_new + beta sum_j log q_new^{(i,j)}]``
-fails.  Negative control on fixed instances (notes E3): ``V_old`` is the
+fails.  Negative control on fixed instances (derivations E3): ``V_old`` is the
 paper's objective (``c = beta / N``); the proof's step is the solver of
 eq:policy_improvement run at ``c = beta`` (at N = 2 that is
 ``mi_coef="bound"``, ``c = beta / (N - 1) = beta``), and its right-hand side
@@ -14,7 +14,7 @@ at ``c = beta / N`` keeps the inequality at every state (Lemma 2's chain).
 Pinned to what this project's code gives on 100 recorded instances (3 states,
 2 x 2 actions, |Z| = 2, gamma = 0.9, beta = 1, Dirichlet(0.5) transitions,
 random q): the inequality fails at some state in 71 of them, by at most
-0.6456 (seed 53).  (notes E3 quotes 88 of 100 for an unrecorded family.)
+0.6456 (seed 53).  (derivations E3 quotes 88 of 100 for an unrecorded family.)
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Erratum E5, second part (Lemma 2 vs. Sec. 4.1 / Alg. 1): simultaneous updates are not covered.
 
 Lemma 2 improves one agent with the others fixed; the deep algorithm updates
-all agents at once from one snapshot.  In the 2x2 coordination game (notes
+all agents at once from one snapshot.  In the 2x2 coordination game (derivations
 3.7) with beta = 0.1 and no latent, starting anti-coordinated, every agent's
 soft best response to the other's old action swaps the profile
 ``(A, B) -> (B, A) -> (A, B) -> ...``: both values fall and the updates cycle,

@@ -3,7 +3,7 @@
 ``Q_i`` depends on ``(pi, q)``.  The true statement is
 ``Q_i^{(pi^i_new, pi^-i_old), q_new} >= Q_i^{pi_old, q_old}``; evaluated with
 the stale ``q_old`` (as the statement's notation reads) the new policy can
-lower ``Q_i``.  Negative control on fixed seeds (notes E4): the violation
+lower ``Q_i``.  Negative control on fixed seeds (derivations E4): the violation
 exists, while the same step evaluated with ``q_new`` satisfies the lemma.
 Both magnitudes are pinned to the values this project's code gives on these
 20 instances: with ``q_new`` every entry of ``Q_0`` rises on every instance, by

@@ -1,13 +1,13 @@
 """Erratum E5 (Lemma 2 vs. Sec. 4.1): the lemma does not cover the practical update.
 
 The practical actor loss stops the gradient of term (a) of eq:qxiiij while the
-value keeps term (a).  Tabular analogue (notes 3.4, E5): maximise ``F_s`` with
+value keeps term (a).  Tabular analogue (derivations 3.4, E5): maximise ``F_s`` with
 term (a) held constant, then set ``q`` exact (``stop_grad_a=True``).  Started
 from the agent's converged optimum of the full step, one such step lowers
 ``Q_i``; the full step from the same point does not.  Negative control on
 fixed seeds: the decrease exists, and is pinned per seed to the value this
 project's code gives (0.0238, 0.2913, 0.2358), so a step other than the
-stop-gradient one fails the check.  (notes E5 quotes 33 of 40 instances with
+stop-gradient one fails the check.  (derivations E5 quotes 33 of 40 instances with
 a largest decrease of 0.15 for an unrecorded family; on seeds 0-39 of this
 family 38 converge within 300 steps and 35 of those decrease by more than
 1e-3, the largest by 0.524.)

@@ -3,9 +3,9 @@
 Claim (with erratum E4's correction: ``q`` is part of the argument):
 ``Q_i^{(pi^i_new, pi^-i_old), q_new} >= Q_i^{pi_old, q_old}`` elementwise, where
 ``(pi^i_new, q_new)`` improve eq:policy_improvement.  Checked on random games
-with arbitrary full-support ``q_old`` (notes Sec. 3.5, items 1-5):
+with arbitrary full-support ``q_old`` (derivations Sec. 3.5, items 1-5):
 
-1-2. ``Q_old`` is the exact evaluation; the improvement is the solver of notes
+1-2. ``Q_old`` is the exact evaluation; the improvement is the solver of derivations
      3.4 (exact ascent on ``F_s``), whose ``Z = 1`` closed form is the joint
      argmax (checked against a SciPy optimiser of ``F_s(pi, q*(pi))``) and the
      limit of the alternating solver;
@@ -44,7 +44,7 @@ from tabular.information import exact_q
 from tabular.policies import with_agent
 
 N_EXAMPLES = 40
-# Monotonicity (notes 3.5): exact in exact arithmetic; rounding of solves ~1e-13 * scale.
+# Monotonicity (derivations 3.5): exact in exact arithmetic; rounding of solves ~1e-13 * scale.
 MONO_TOL = 1e-10
 # The chain's limit and Q_new: a solve vs gamma^k <= 1e-13 iterates.
 LIMIT_TOL = 1e-9

@@ -1,11 +1,11 @@
 """Sec. 4.1: "minimizing -log q_xi(a^j | a^i, .) is equivalent to minimizing the MSE".
 
-With ``q = N(mu, sigma^2 I)`` (constant sigma, notes 1.4 item 7, 1.5 item 7):
+With ``q = N(mu, sigma^2 I)`` (constant sigma, derivations 1.4 item 7, 1.5 item 7):
 ``-log q = |a - mu|^2 / (2 sigma^2) + (d/2) log(2 pi sigma^2)`` exactly.  Hence
 the argmin over the mean (the q network's parameters xi) is the MSE argmin for
 every sigma, and dropping the constant changes no gradient; but sigma is not
 free: the gradient w.r.t. mu is ``(mu - a) / sigma^2``, so relative to the
-critic term sigma^2 scales the pull on the *actor* (notes E12), and the
+critic term sigma^2 scales the pull on the *actor* (derivations E12), and the
 actor's optimum moves with sigma.
 
 Code under test: ``vm3ac_ref.distributions.gaussian_log_q`` and
@@ -104,7 +104,7 @@ def test_gradient_wrt_mu_is_residual_over_sigma_squared(d, b, sigma, seed):
 @settings(max_examples=N_EXAMPLES)
 @given(dims, dims, batches, sigmas, seeds)
 def test_dropping_the_constant_shifts_v_hat_and_changes_no_gradient(d_i, d_j, b, sigma, seed):
-    """Notes 1.5.7: without -(d/2) log(2 pi s^2), each pair's log q^(i,j) shifts by
+    """Derivations 1.5 item 7: without -(d/2) log(2 pi s^2), each pair's log q^(i,j) shifts by
     ((d_i + d_j)/2) log(2 pi s^2); the gradients w.r.t. a and mu are unchanged."""
     a_i, mu_i = _targets(seed, b, d_i)
     a_j, mu_j = _targets(seed + 1, b, d_j)

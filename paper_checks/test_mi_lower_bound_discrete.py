@@ -1,7 +1,7 @@
 """eq:MILB1 and eq:lb_mi2 (Sec. 3.2) on discrete actions: identities with their exact gaps.
 
 The paper states ``I_ij >= H(a^j) + E log q(a^j | a^i)`` (eq:MILB1) because the
-gap is a KL divergence.  These checks assert the identity itself (notes 1.1,
+gap is a KL divergence.  These checks assert the identity itself (derivations 1.1,
 4.1): the gap *equals* ``E_{a^i} KL(p(. | a^i) || q(. | a^i))``, and its
 symmetrised form (eq:lb_mi2) equals the mean of the two one-sided gaps.  They
 also check eq:MIform, the claim of Sec. 3 that conditionally independent

@@ -1,6 +1,6 @@
 """eq:MILB1 (Sec. 3.2) with the constant-variance Gaussian q of Sec. 4, on Gaussian actions.
 
-Actions from a shared latent (notes 4.2): ``a^k = mu_k + A_k z + sigma_k eps_k``,
+Actions from a shared latent (derivations 4.2): ``a^k = mu_k + A_k z + sigma_k eps_k``,
 ``z ~ N(0, I_K)``, independent ``eps``; ``a^i, a^j`` are jointly Gaussian with
 ``Sigma_ii = A_i A_i^T + sigma_i^2 I``, ``Sigma_ij = A_i A_j^T``.  For
 ``q = N(m(a^i), s^2 I)`` the best mean is the exact conditional mean ``m*``
@@ -62,7 +62,7 @@ def _conditional(cov, d_i):
 
 
 def _mi_closed_form(cov, d_i):
-    """``I = (1/2) log det Sigma_jj - (1/2) log det Sigma_j|i`` (notes 4.2)."""
+    """``I = (1/2) log det Sigma_jj - (1/2) log det Sigma_j|i`` (derivations 4.2)."""
     _, cond = _conditional(cov, d_i)
     return 0.5 * np.linalg.slogdet(cov[d_i:, d_i:])[1] - 0.5 * np.linalg.slogdet(cond)[1]
 

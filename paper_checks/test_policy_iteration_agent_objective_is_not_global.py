@@ -5,7 +5,7 @@ eq:obj_mmi_bound that involve ``pi^i``.  Per state this is exact: in a
 single-state game ``J_hat - J_hat^i`` does not change when ``pi^i`` changes
 (``q`` fixed).  In a Markov game ``pi^i`` also moves the state distribution,
 so ``J_hat - J_hat^i`` depends on ``pi^i`` and the agent-wise iteration is not
-coordinate ascent on ``J_hat`` (notes E7).  ``J_hat^i`` is agent i's value
+coordinate ascent on ``J_hat`` (derivations E7).  ``J_hat^i`` is agent i's value
 ``V_i`` (eq:value_function1), ``J_hat`` the global value.
 """
 

@@ -1,9 +1,10 @@
-"""Modified policy iteration (Sec. 3.3, end) in a Markov game: J_hat can decrease (notes 3.6, E7).
+"""Modified policy iteration (Sec. 3.3, end) in a Markov game: J_hat can decrease
+(derivations 3.6, E7).
 
 Each agent's own update satisfies Lemma 2, so its own ``V_i`` cannot drop at
 its step; but in a Markov game ``pi^i`` also moves the state distribution and
 the shared ``q`` tables, and other agents' values and the global objective
-``J_hat`` of eq:obj_mmi_bound can fall.  Counterexample (notes 3.6, the game
+``J_hat`` of eq:obj_mmi_bound can fall.  Counterexample (derivations 3.6, the game
 ``tabular.games.externality_game``): agent 2 first converges (deterministic
 ``a^2 = 0`` in ``s2``); one improvement of agent 1 then raises ``V_1(s0)`` but
 lowers ``V_2(s0)`` and ``J_hat(s0)``.  Mechanism: agent 1's objective contains
@@ -33,11 +34,11 @@ CONVERGED = 1e-14
 MAX_OWN_STEPS = 100
 N_EXAMPLES = 20
 MAX_SWEEPS = 4
-START_S0 = np.array([0.6, 0.4])  # pi^1(. | s0) of notes 3.6, all else uniform
+START_S0 = np.array([0.6, 0.4])  # pi^1(. | s0) of derivations 3.6, all else uniform
 
 
 def _agent_two_converged():
-    """The start of notes 3.6 with agent 2 iterated to convergence (agent 1 fixed)."""
+    """The start of derivations 3.6 with agent 2 iterated to convergence (agent 1 fixed)."""
     game, objective = externality_game(0.9), Objective(1.0)
     table = np.array(uniform_policy(3, (2, 2), 1).tables[0])  # (S, Z, A)
     table[0, 0] = START_S0

@@ -4,7 +4,7 @@ The paper says each agent "trains its policy ... to maximize its objective"
 (eq:obj_mmi_bound_agent) and calls the scheme policy iteration.  In a
 single-state game agent ``i``'s per-state objective ``F_s`` differs from the
 per-step ``J_hat`` of eq:obj_mmi_bound only by terms that do not involve
-``(pi^i, q_(.|i), q_(i|.))`` (notes 3.6), so agent-wise improvement is block
+``(pi^i, q_(.|i), q_(i|.))`` (derivations 3.6), so agent-wise improvement is block
 coordinate ascent on ``J_hat``: it never decreases.  Checked over random
 single-state games (shared reward, every convention), with each agent's own
 ``V_i`` non-decreasing at its own step (Lemma 2 inside the iteration).

@@ -1,10 +1,10 @@
-"""R1 (Sec. 5.1, notes Sec. 6): VM3-AC without term (b) of eq:obj_mmi_bound_agent is MA-SAC.
+"""R1 (Sec. 5.1, derivations Sec. 6): VM3-AC without term (b) of eq:obj_mmi_bound_agent is MA-SAC.
 
 "Term (b)" here is the first labelling of erratum E10: both log-q terms.  The
 reduction is exact only with dim(z) = 0 (with a latent it is "MA-SAC with a
 latent input"), so VM3-AC is ``vm3ac-z0`` and MA-SAC is ``ma-sac`` on the same
 policy, critic and target weights, the same batch and the same noise.
-Claims checked (notes Sec. 6, R1):
+Claims checked (derivations Sec. 6, R1):
 
 * ``V_hat_vm3 - c M^i = V_hat_masac`` (eq:practical_value);
 * ``L_vm3 + c (1/B) sum_b sum_j (lambda^{i|j} + lambda^{j|i}) = L_masac`` (eq:loss_actor_va);
@@ -26,7 +26,7 @@ from vm3ac_ref.losses import actor_loss, sample_actions
 from vm3ac_ref.update import TrainState, compute_gradients
 
 SUM_ORDER_ATOL = 1e-12  # the same terms added in another order (float64)
-FD_RTOL = 1e-6  # notes Sec. 5: directional central differences, h = 1e-6
+FD_RTOL = 1e-6  # derivations Sec. 5: directional central differences, h = 1e-6
 
 
 def _pair(seed: int, beta: float = 0.4):

@@ -1,9 +1,9 @@
-"""R2 (Sec. 5, notes Sec. 6): MA-SAC without the entropy term is MA-AC (beta = 0).
+"""R2 (Sec. 5, derivations Sec. 6): MA-SAC without the entropy term is MA-AC (beta = 0).
 
 With beta = 0: ``V_hat = min(Q^{i,1}, Q^{i,2})(x, a~)`` and ``L^i = -(1/B) sum_b
 Q^{i,1}(x, a~)``, still with a stochastic reparameterised policy.  VM3-AC with
 beta = 0 has c = beta/N = 0, so it is MA-AC for every dim(z) and its
-variational nets never receive a gradient (notes G9).  The expected values are
+variational nets never receive a gradient (derivations G9).  The expected values are
 recomputed with the core MLP (``nn.mlp_forward``) on hand-built critic inputs.
 """
 

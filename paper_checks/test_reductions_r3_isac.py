@@ -1,4 +1,4 @@
-"""R3 (Sec. 5, notes Sec. 6): MA-SAC with decentralized critics is I-SAC.
+"""R3 (Sec. 5, derivations Sec. 6): MA-SAC with decentralized critics is I-SAC.
 
 I-SAC's critics are ``Q^i(o^i, a^i)``, ``V^i(o^i)`` with the target on
 ``o'^i``.  Embed them in MA-SAC's centralized critics on ``x = (o^1, .., o^N)``

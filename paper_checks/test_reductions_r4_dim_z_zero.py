@@ -1,4 +1,4 @@
-"""R4 (Sec. 5.2, Fig. 4, notes Sec. 6): VM3-AC with dim(z) = 0, the latent ablation.
+"""R4 (Sec. 5.2, Fig. 4, derivations Sec. 6): VM3-AC with dim(z) = 0, the latent ablation.
 
 The policy input is ``o^k`` only; q_xi and M^i are kept.  Claims checked:
 

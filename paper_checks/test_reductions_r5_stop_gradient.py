@@ -1,4 +1,4 @@
-"""R5 (Sec. 4.1, eq:qxiiij, notes Sec. 6 and G7): the gradient flows only through term (b).
+"""R5 (Sec. 4.1, eq:qxiiij, derivations Sec. 6 and G7): the gradient flows only through term (b).
 
 "We propagate the gradient only through the term (b)": term (a)
 ``lambda^{i|j} = log q_xi^j(a^i | a^j, o^j, o^i)`` (agent j's net, erratum

@@ -1,4 +1,4 @@
-"""What the regulariser h_i equals at the optimal q (notes 1.1 table; Sec. 3.3, Sec. 4.1).
+"""What the regulariser h_i equals at the optimal q (derivations 1.1 table; Sec. 3.3, Sec. 4.1).
 
 With ``q`` the exact conditionals ``p(a^j | a^i, s)``, the per-state
 regulariser of eq:bellman2, ``h_i = beta H_i + c sum_{j!=i} E[log q(a^j|a^i) +

@@ -1,7 +1,7 @@
 """Exact modified policy iteration on finite Markov games (no sampling, no networks).
 
 Verifies the paper's Lemma 1 (variational policy evaluation) and Lemma 2
-(variational policy improvement) numerically; see ../shared/docs/math_notes.md
+(variational policy improvement) numerically; see docs/derivations.md
 Section 3 for the specification followed here.  Modules, bottom to top:
 ``games`` (validated MarkovGame, random and named games), ``policies``
 (latent-conditioned tables), ``information`` (entropies, MI, variational q),

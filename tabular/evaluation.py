@@ -1,8 +1,8 @@
 """Variational policy evaluation (Sec. 3.3, Lemma 1; Appendix B): the operator T^pi, solved exactly.
 
-Conventions (notes Sec. 1.2, SAC): ``V_i(s)`` includes the regulariser
+Conventions (derivations Sec. 1.2, SAC): ``V_i(s)`` includes the regulariser
 ``h_i(s)`` of the current step, ``Q_i(s, a) = r^i(s, a) + gamma E[V_i(s')]``
-does not.  The per-state regulariser of agent ``i`` is (notes Sec. 3.2)
+does not.  The per-state regulariser of agent ``i`` is (derivations Sec. 3.2)
 
     h_i(s) = w_H H_i(s) + c sum_{j != i} E_{p_s}[log q(a^j|a^i,s) + log q(a^i|a^j,s)]
 
@@ -38,7 +38,8 @@ MAX_DENSE_PAIRS = 4096
 
 @dataclass(frozen=True)
 class Objective:
-    """The regularised objective of eq:obj_mmi_bound_agent (Sec. 3.3) with the notes' switches.
+    """The regularised objective of eq:obj_mmi_bound_agent (Sec. 3.3) with the switches of
+    derivations 3.1.
 
     Parameters
     ----------
@@ -104,7 +105,7 @@ def agent_regularizer(
     """eq:bellman2 (Sec. 3.3), the non-Q part of V_i: ``h_i(s)`` of the module docstring; ``(S,)``.
 
     ``E_a[-beta log pi_bar^i(a^i|s)] = beta H_i(s)`` and the log-q expectation
-    is under ``p_s`` (notes 1.2).
+    is under ``p_s`` (derivations 1.2).
     """
     i = check_agent(i, policy.n_agents)
     c = objective.log_q_weight(policy.n_agents)
@@ -153,7 +154,7 @@ def augmented_reward(
     """Appendix B (Lemma 1 proof), corrected (E2): ``r_pi^i = r^i + gamma sum_s' T(s'|s,a) h_i(s')``
 
     The regulariser comes from ``V_i(s')`` and so sits at time ``t + 1``
-    (notes Sec. 3.2).  Shape ``(N, S, K)``.
+    (derivations Sec. 3.2).  Shape ``(N, S, K)``.
     """
     check_evaluation_inputs(game, policy, q, objective)
     h = regularizer(policy, q, objective)  # (N, S)
@@ -246,7 +247,7 @@ def bellman_operator(
     """eq:bellman (Sec. 3.3). ``(T^pi Q_i)(s,a) = r^i(s,a) + gamma sum_s' T(s'|s,a) V_i(s')``.
 
     ``V_i`` from eq:bellman2 (:func:`state_values_from_q`); equal to
-    ``r_pi + gamma P^pi Q`` (notes 3.2) without forming ``P^pi``.  ``(N, S, K)``.
+    ``r_pi + gamma P^pi Q`` (derivations 3.2) without forming ``P^pi``.  ``(N, S, K)``.
     """
     check_evaluation_inputs(game, policy, q, objective)
     check_q_values(game, Q)
@@ -264,7 +265,8 @@ def proof_bellman_operator(
 
 
 def joint_transition_matrix(game: MarkovGame, policy: LatentPolicy) -> np.ndarray:
-    """``P^pi[(s,a),(s',a')] = T(s'|s,a) pi(a'|s')`` (notes 3.2); ``(S*K, S*K)``, rows sum to 1."""
+    """``P^pi[(s,a),(s',a')] = T(s'|s,a) pi(a'|s')`` (derivations 3.2); ``(S*K, S*K)``,
+    rows sum to 1."""
     check_policy(policy, game)
     n_sk = game.n_states * game.n_joint
     if n_sk > MAX_DENSE_PAIRS:
@@ -290,7 +292,7 @@ def evaluate_exact(
     """Lemma 1 (Sec. 3.3): the fixed point ``Q^pi`` of eq:bellman by one linear solve; ``(N,S,K)``.
 
     ``Q^pi = (I - gamma P^pi)^{-1} r_pi`` with ``r_pi`` the corrected augmented
-    reward (notes 3.2); ``numpy.linalg.solve``, no explicit inverse.
+    reward (derivations 3.2); ``numpy.linalg.solve``, no explicit inverse.
     """
     return _solve_joint(game, policy, augmented_reward(game, policy, q, objective))
 
@@ -315,7 +317,7 @@ def evaluate_state_values(
     """eq:value_function1 / eq:value_function2 (Sec. 3.3) by the state-value solve.
 
     ``V_i = (I - gamma P_S)^{-1} (rbar_i + h_i)`` with ``rbar_i(s) = sum_a pi(a|s) r^i(s,a)``,
-    then ``Q_i = r^i + gamma T V_i`` (notes 3.2): an independent route to
+    then ``Q_i = r^i + gamma T V_i`` (derivations 3.2): an independent route to
     :func:`evaluate_exact` of size ``S`` instead of ``S K``.  Returns
     ``(V (N, S), Q (N, S, K))``.
     """

@@ -1,4 +1,4 @@
-"""Finite Markov games (Sec. 2 "Background"; notes Sec. 3.1), validated on construction.
+"""Finite Markov games (Sec. 2 "Background"; derivations Sec. 3.1), validated on construction.
 
 A game has ``S`` states, ``N >= 2`` agents with action counts ``n_actions``,
 transitions ``T[s, k, s'] = T(s' | s, a)`` and per-agent rewards
@@ -8,7 +8,7 @@ flattened row-major into ``k`` (agent 1 varies slowest), so a ``(S, K)`` table
 reshapes to ``(S, n_1, ..., n_N)`` (decision D-20).
 
 Contents: the shared input checkers of the tabular package, :class:`MarkovGame`,
-a seeded random-game generator, and the two named games of notes Sec. 3.6 /
+a seeded random-game generator, and the two named games of derivations Sec. 3.6 /
 3.7.  Nothing here depends on policies.
 """
 
@@ -23,7 +23,7 @@ import numpy as np
 # rounding of a normalised row of <= 1e4 entries is ~1e-12 (D-21).
 PROB_ATOL = 1e-10
 
-# Section 3.6 counterexample (notes Sec. 3.6): rewards of the three states.
+# Section 3.6 counterexample (derivations Sec. 3.6): rewards of the three states.
 EXTERNALITY_REWARD_S1 = 1.0
 EXTERNALITY_REWARD_S2_GOOD = 1.1
 EXTERNALITY_REWARD_S2_BAD = -10.0
@@ -230,7 +230,8 @@ def random_game(
 
 
 def coordination_game(n_agents: int = 2, gamma: float = 0.9) -> MarkovGame:
-    """The coordination game of notes Sec. 3.7: one state, actions {A, B}, r = 1 iff all agree.
+    """The coordination game of derivations Sec. 3.7: one state, actions {A, B}, r =
+    1 iff all agree.
 
     Two equally good coordinated joint actions (all A, all B); every other
     joint action pays 0.  ``T (1, 2^N, 1)`` is identically 1.
@@ -244,7 +245,8 @@ def coordination_game(n_agents: int = 2, gamma: float = 0.9) -> MarkovGame:
 
 
 def externality_game(gamma: float = 0.9) -> MarkovGame:
-    """The 3-state game of notes Sec. 3.6, where one agent's improvement lowers the other's value.
+    """The 3-state game of derivations Sec. 3.6, where one agent's improvement lowers
+    the other's value.
 
     States ``s0, s1, s2``; 2 agents x 2 actions.  From ``s0`` agent 1's action
     picks the next state (``a^1 = 0 -> s1``, ``a^1 = 1 -> s2``), agent 2's is

@@ -1,12 +1,12 @@
 """Variational policy improvement (Sec. 3.3, eq:policy_improvement, Lemma 2; Appendix B).
 
 Agent ``i`` maximises, per state ``s`` and with ``Q_old = Q_i^{pi_k, q_k}`` and
-``pi^{-i}`` fixed (notes Sec. 1.3),
+``pi^{-i}`` fixed (derivations Sec. 1.3),
 
     F_s(pi^i, q) = sum_z p(z) sum_a pi^i(a^i|s,z) pi^{-i}(a^{-i}|s,z) Q_old(s,a) + h_i(s),
 
 over its ``z``-conditional table and the ``q`` tables of the pairs ``(j|i)``
-and ``(i|j)``.  ``F_s(pi_old, q_old) = V_i^old(s)``.  Building blocks (notes 3.4):
+and ``(i|j)``.  ``F_s(pi_old, q_old) = V_i^old(s)``.  Building blocks (derivations 3.4):
 
 * the **q-step**: ``q`` set to the exact conditionals (Gibbs: ``F_s`` cannot drop);
 * the **pi-step** for fixed ``q``: ``F_s = sum_z p(z) sum_a pi^i(a|z) G(a,z) + w_H H``,
@@ -42,7 +42,7 @@ from tabular.policies import (
 )
 
 SOLVERS = ("auto", "alternating", "closed_form")
-# Solver of notes Sec. 3.7: 3 rounds of [q-step, pi-step], 20 Blahut-Arimoto sweeps (D-25).
+# Solver of derivations Sec. 3.7: 3 rounds of [q-step, pi-step], 20 Blahut-Arimoto sweeps (D-25).
 DEFAULT_ROUNDS = 3
 DEFAULT_BA_SWEEPS = 20
 
@@ -95,7 +95,7 @@ def _check_improvement_inputs(game, policy, q, objective, i, Q_i) -> int:
 
 
 def others_expectation(policy: LatentPolicy, i: int, Q_i: np.ndarray) -> np.ndarray:
-    """``Qbar_i(s,z,a^i) = sum_{a^-i} prod_{k!=i} pi^k(a^k|s,z) Q_i(s,a)`` (notes 3.4).
+    """``Qbar_i(s,z,a^i) = sum_{a^-i} prod_{k!=i} pi^k(a^k|s,z) Q_i(s,a)`` (derivations 3.4).
 
     Shapes: ``Q_i (S, K)`` -> ``(S, Z, A_i)``.
     """
@@ -121,7 +121,7 @@ def pi_step_payoff(
     """eq:policy_improvement (Sec. 3.3) for fixed q, per action: ``G(s, z, a^i)``; ``(S, Z, A_i)``.
 
     ``G = Qbar_i + c sum_{j!=i} sum_{a^j} pi^j(a^j|s,z) [log q(a^j|a^i,s) + log q(a^i|a^j,s)]``,
-    the second (term (a) of eq:qxiiij) dropped under ``stop_grad_a`` (notes 3.4, D-31).
+    the second (term (a) of eq:qxiiij) dropped under ``stop_grad_a`` (derivations 3.4, D-31).
     """
     i = _check_improvement_inputs(game, policy, q, objective, i, Q_i)
     g = others_expectation(policy, i, Q_i)  # (S, Z, A_i)
@@ -156,7 +156,8 @@ def improvement_objective(
 
 # ---------------------------------------------------------------- the steps
 def q_step(policy: LatentPolicy, q: VariationalQ, i: int) -> VariationalQ:
-    """The exact q-step (notes 3.4): ``q(a^j|a^i) <- p(a^j|a^i)`` and ``q(a^i|a^j) <- p(a^i|a^j)``.
+    """The exact q-step (derivations 3.4): ``q(a^j|a^i) <- p(a^j|a^i)`` and
+    ``q(a^i|a^j) <- p(a^i|a^j)``.
 
     Other pairs are unchanged; by Gibbs' inequality ``F_s`` cannot decrease.
     """
@@ -182,7 +183,8 @@ def _check_pi_inputs(table: np.ndarray, G: np.ndarray, prior: np.ndarray) -> Non
 def blahut_arimoto_sweep(
     table: np.ndarray, G: np.ndarray, prior: np.ndarray, temperature: float
 ) -> np.ndarray:
-    """One monotone sweep for the marginal entropy (notes 3.4); ``(S, Z, A)`` -> ``(S, Z, A)``.
+    """One monotone sweep for the marginal entropy (derivations 3.4); ``(S, Z, A)``
+    -> ``(S, Z, A)``.
 
     ``rho(z|a) = p(z) pi(a|z) / pi_bar(a)`` (``p(z)`` where ``pi_bar(a) = 0``, D-33),
     then ``pi(a|z) ∝ rho(z|a) exp(G(a,z) / T)``.  Each half-step maximises
@@ -200,7 +202,7 @@ def blahut_arimoto_sweep(
 def pi_step(
     table: np.ndarray, G: np.ndarray, prior: np.ndarray, objective: Objective, n_ba_sweeps: int
 ) -> np.ndarray:
-    """The pi-step for fixed q (notes 3.4): maximise ``sum p(z) pi G + w_H H`` over ``pi^i``.
+    """The pi-step for fixed q (derivations 3.4): maximise ``sum p(z) pi G + w_H H`` over ``pi^i``.
 
     ``w_H = 0``: greedy per ``(s, z)``; conditional entropy or ``Z = 1``:
     ``softmax(G / w_H)`` per ``z`` (exact); marginal entropy: ``n_ba_sweeps``
@@ -230,7 +232,7 @@ def closed_form_improvement(
     At the optimal ``q`` (the product marginals) ``F_s = E[Q] + (w_H - (N-1) c) H_i + const``,
     so ``pi^i = softmax(Qbar_i / T)`` with ``T = w_H - (N-1) c`` (``beta / N``
     for the paper's coefficient, erratum E1), greedy if ``T <= 0``.  Under
-    ``stop_grad_a`` term (b) is constant at the exact q and ``T = w_H`` (notes 3.4).
+    ``stop_grad_a`` term (b) is constant at the exact q and ``T = w_H`` (derivations 3.4).
     """
     check_policy(policy, game)
     if not isinstance(objective, Objective):
@@ -258,13 +260,13 @@ def improve_agent(
 ) -> tuple[LatentPolicy, VariationalQ]:
     """eq:policy_improvement (Sec. 3.3) for agent ``i``, others fixed: returns ``(pi_new, q_new)``.
 
-    ``alternating`` (notes 3.4): from ``(pi_old, q_old)``, ``n_rounds`` of
+    ``alternating`` (derivations 3.4): from ``(pi_old, q_old)``, ``n_rounds`` of
     [q-step, pi-step], then a q-step; every half-step is non-decreasing in
     ``F_s`` (unless ``stop_grad_a``).  ``closed_form``: the exact joint argmax
     at ``Z = 1``, then a q-step.  ``auto``: ``closed_form`` iff ``Z = 1`` and
     not ``stop_grad_a`` (D-25).  For ``Z > 1`` the joint problem is not
     concave and the result is an exact ascent step, not a global argmax; that
-    is all the proof of Lemma 2 uses (notes 3.4).
+    is all the proof of Lemma 2 uses (derivations 3.4).
     """
     i = _check_improvement_inputs(game, policy, q, objective, i, Q_i)
     if solver not in SOLVERS:

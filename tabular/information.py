@@ -1,6 +1,6 @@
 """Exact entropies, mutual information and the variational bounds of Sec. 3.2 on finite tables.
 
-Conventions (notes Sec. 3.1): ``0 log 0 = 0`` (``scipy.special.xlogy``); an
+Conventions (derivations Sec. 3.1): ``0 log 0 = 0`` (``scipy.special.xlogy``); an
 expectation of ``log q`` is summed over ``p > 0`` only, and ``q = 0`` where
 ``p > 0`` is an error (the bound would be ``-inf``, erratum E6; D-32).  All
 quantities are in nats and conditional on the state ``s``:
@@ -38,7 +38,8 @@ def marginal_entropy(policy: LatentPolicy) -> np.ndarray:
 
 
 def conditional_entropy(policy: LatentPolicy) -> np.ndarray:
-    """``H_{i|z}(s) = sum_z p(z) H(pi^i(.|s,z))`` (the L = 1 estimate, notes 1.5.1); ``(N, S)``."""
+    """``H_{i|z}(s) = sum_z p(z) H(pi^i(.|s,z))`` (the L = 1 estimate,
+    derivations 1.5 item 1); ``(N, S)``."""
     return np.stack([entropy(t) @ policy.prior for t in policy.tables])  # (N, S)
 
 
@@ -157,7 +158,8 @@ def check_q(q, policy: LatentPolicy) -> VariationalQ:
 
 
 def exact_conditional(policy: LatentPolicy, j: int, i: int) -> np.ndarray:
-    """``p(a^j|a^i,s) = p_s(a^i,a^j) / pi_bar^i(a^i|s)`` (the q-step, notes 3.4); ``(S, A_i, A_j)``.
+    """``p(a^j|a^i,s) = p_s(a^i,a^j) / pi_bar^i(a^i|s)`` (the q-step, derivations 3.4);
+    ``(S, A_i, A_j)``.
 
     Where ``pi_bar^i(a^i | s) = 0`` the conditional is undefined and set to the
     marginal ``pi_bar^j(. | s)`` (D-22): then ``Z = 1`` always gives the product.

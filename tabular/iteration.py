@@ -6,7 +6,7 @@ with :func:`tabular.improvement.improve_agent`.  After every step the history
 records every agent's ``V_i`` (its own objective eq:obj_mmi_bound_agent), the
 global objective ``J_hat`` of eq:obj_mmi_bound and the policy.  Lemma 2 says
 the updated agent's own ``Q_i`` does not drop at its step; nothing is claimed
-for the other agents or for ``J_hat`` in a Markov game (notes 3.6, erratum E7).
+for the other agents or for ``J_hat`` in a Markov game (derivations 3.6, erratum E7).
 """
 
 from __future__ import annotations

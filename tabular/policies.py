@@ -2,7 +2,7 @@
 
 Agent ``k`` acts with ``pi^k(a^k | s, z)``, a table ``(S, Z, A_k)``; the latent
 ``z ~ p(z)`` on ``{0..Z-1}`` (``p(z) > 0``) is drawn i.i.d. at every step and
-shared by all agents, so the joint law is Markov in ``s`` (notes Sec. 1.2):
+shared by all agents, so the joint law is Markov in ``s`` (derivations Sec. 1.2):
 
 * marginal ``pi_bar^k(a | s) = sum_z p(z) pi^k(a | s, z)``;
 * joint ``pi(a | s) = sum_z p(z) prod_k pi^k(a^k | s, z)``, flattened row-major (D-20);
@@ -186,7 +186,8 @@ def pair_joint(policy: LatentPolicy, i: int, j: int) -> np.ndarray:
 
 
 def execution_joint(policy: LatentPolicy, mode: str = "shared", z: int | None = None) -> np.ndarray:
-    """The joint action law under an execution mode of the latent (Sec. 4.2, notes 1.4.10).
+    """The joint action law under an execution mode of the latent (Sec. 4.2,
+    derivations 1.4 item 10).
 
     ``shared``: one ``z`` per step for all agents (the model's joint);
     ``independent``: each agent draws its own ``z`` (product of the marginals,

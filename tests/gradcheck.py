@@ -1,6 +1,7 @@
-"""Central finite differences for checking hand-written backward passes (math_notes.md Sec. 5).
+"""Central finite differences for checking hand-written backward passes
+(docs/derivations.md Sec. 5).
 
-Protocol of the notes: float64, central differences with step ``h = 1e-6``
+Protocol of derivations 5: float64, central differences with step ``h = 1e-6``
 scaled by ``max(1, |theta|)``, compared with the normwise relative error
 ``||g - g_hat|| / max(||g|| + ||g_hat||, 1e-12) <= 1e-6``.  For large
 parameter vectors, ``K`` random directional derivatives ``g . v`` are compared
@@ -43,8 +44,8 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-STEP = 1e-6  # notes Sec. 5: balances truncation O(h^2) and round-off O(1e-16 / h)
-GRAD_RTOL = 1e-6  # notes Sec. 5: measured FD errors of the core are ~1e-9, so 1e-6 has margin
+STEP = 1e-6  # derivations Sec. 5: balances truncation O(h^2) and round-off O(1e-16 / h)
+GRAD_RTOL = 1e-6  # derivations Sec. 5: measured FD errors of the core are ~1e-9, so 1e-6 has margin
 MAX_COORDS = 600  # above this many coordinates, directional derivatives keep tests fast
 N_DIRS = 16  # random directions: a wrong gradient escapes all 16 with negligible probability
 _TINY = 1e-12  # floor of the denominator of rel_error (both gradients zero -> error 0)

@@ -1,4 +1,5 @@
-"""The test oracle of the MLP engine: a plain, fully validated stacked MLP (notes Sec. 5, G1-G3).
+"""The test oracle of the MLP engine: a plain, fully validated stacked MLP
+(derivations Sec. 5, G1-G3).
 
 This is the simple version the engine (:func:`vm3ac_ref.nn.mlp_apply`,
 :func:`vm3ac_ref.nn.mlp_backward_partial`) is checked against: one function

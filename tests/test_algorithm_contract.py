@@ -76,7 +76,7 @@ def target_source(name: str, state) -> np.ndarray:
     """The online parameters the target buffer follows, in the target's layout."""
     if name == "maddpg":  # D-110: mu' and Q' follow policy/* then q/*
         return np.concatenate([state.params["actor"].flat, state.params["critic"].flat])
-    critic = state.params["critic"]  # V_bar follows V (notes 1.4 item 8, D-126)
+    critic = state.params["critic"]  # V_bar follows V (derivations 1.4 item 8, D-126)
     return critic.flat[critic.slice_of("v")]
 
 

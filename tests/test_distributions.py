@@ -1,7 +1,7 @@
 """Tests of vm3ac_ref.distributions: stable helpers, log-std clamp, tanh-Gaussian, Gaussian q.
 
 Evidence used: central finite differences in float64 through random linear
-functionals (notes G4, G5, G6); ``scipy.stats.norm.logpdf`` plus an
+functionals (derivations G4, G5, G6); ``scipy.stats.norm.logpdf`` plus an
 extended-precision ``-2 log cosh u`` as an independent log-density;
 ``scipy.integrate.quad`` for the normalisation on (-1, 1); ``np.logaddexp``
 for softplus.

@@ -30,8 +30,8 @@ from vm3ac_ref.run import new_run
 from vm3ac_ref.update import policy_act
 
 RECOMPUTE_RTOL = 1e-12  # same float64 formula by another route: rounding only
-FD_H = 1e-6  # central-difference step (notes 5)
-FD_RTOL = 1e-6  # directional derivative vs g . d (notes 5 protocol)
+FD_H = 1e-6  # central-difference step (derivations 5)
+FD_RTOL = 1e-6  # directional derivative vs g . d (derivations 5 protocol)
 
 
 @pytest.fixture(scope="module")
@@ -152,7 +152,7 @@ def _directional(f, flat: FlatParams, direction: np.ndarray) -> float:
 
 
 def test_recorded_gradients_are_derivatives_of_the_recorded_losses(ref):
-    """Directional central differences of both optimizers' losses match grad . d (notes 5)."""
+    """Directional central differences of both optimizers' losses match grad . d (derivations 5)."""
     _, trace, config = ref
     cfg, k, rng = config.algo, 1, np.random.default_rng(7)
     critic, actor = flat(trace, k, "before", "critic"), flat(trace, k, "before", "actor")

@@ -1,4 +1,4 @@
-"""Tests of vm3ac_ref.losses and vm3ac_ref.information (notes Sec. 5, G6-G13, G16).
+"""Tests of vm3ac_ref.losses and vm3ac_ref.information (derivations Sec. 5, G6-G13, G16).
 
 Evidence used: central finite differences in float64 (tests/gradcheck.py) of
 every loss with respect to every parameter it trains, the noise and the
@@ -112,7 +112,7 @@ configs = st.builds(
 
 
 def actor_surrogate(state, batch, noise, cfg, dims, const):
-    """theta -> sum_i L^i(theta) with the stop-gradient constants frozen (notes G7-G8)."""
+    """theta -> sum_i L^i(theta) with the stop-gradient constants frozen (derivations G7-G8)."""
     actor, critic = state.params["actor"], state.params["critic"]
 
     def f(theta):
@@ -306,7 +306,7 @@ def test_losses_are_batch_means_so_a_duplicated_batch_changes_nothing():
 
 # ------------------------------------------------------ information terms
 def test_log_q_pairs_equal_scipy_gaussian_log_densities_pair_by_pair():
-    """notes 1.4 item 3: full density, constants included (1.5 item 7)."""
+    """derivations 1.4 item 3: full density, constants included (1.5 item 7)."""
     rng = np.random.default_rng(2)
     cfg = cfg_small(sigma_q=0.7)
     _dims, state, batch, _ = make_problem(cfg, 2, n=3, b=3)
@@ -351,7 +351,7 @@ def test_log_q_pairs_backward_matches_finite_differences_in_xi_and_the_input_act
 @settings(max_examples=N_EXAMPLES)
 @given(n=st.integers(2, 5), seed=seeds)
 def test_term_a_and_mi_term_follow_the_pair_definitions(n, seed):
-    """notes 1.4 item 4, erratum E11: term (a) lambda^{i|j} comes from agent j's net."""
+    """derivations 1.4 item 4, erratum E11: term (a) lambda^{i|j} comes from agent j's net."""
     lam = np.random.default_rng(seed).standard_normal((n, n - 1, 3))
     partners = [[j for j in range(n) if j != i] for i in range(n)]
     lam_of = {
@@ -418,7 +418,8 @@ def test_logmeanexp_is_stable_at_extreme_inputs():
 
 
 def test_extra_latents_change_the_estimate_but_not_the_action():
-    """The action is generated with z^1 only; z^2..z^L only enter log pi (notes 1.5 item 1)."""
+    """The action is generated with z^1 only; z^2..z^L only enter log pi
+    (derivations 1.5 item 1)."""
     cfg = cfg_small(entropy_estimator="nce", n_latent_samples=3)
     _dims, state, batch, noise = make_problem(cfg, 8)
     policy = state.params["actor"].group("policy")

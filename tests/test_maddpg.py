@@ -1,7 +1,7 @@
 """vm3ac_ref.maddpg: MADDPG's losses, targets, update step, execution and checkpoints.
 
 Evidence used: central finite differences in float64 with random upstream
-weights per agent (tests/gradcheck.py, notes Sec. 5); an independent forward
+weights per agent (tests/gradcheck.py, derivations Sec. 5); an independent forward
 written as a plain loop over agents and samples (the critic target from the
 target networks, the actor loss with the other agents' buffer actions); the
 identity of the target update with ``optim.polyak_update``; and a learning

@@ -1,7 +1,7 @@
 """vm3ac_ref.maven: continuous-action MAVEN's losses, latent, update step and checkpoints.
 
 Evidence used: central finite differences in float64 with random upstream
-weights (tests/gradcheck.py, notes Sec. 5) for the discriminator, the actor
+weights (tests/gradcheck.py, derivations Sec. 5) for the discriminator, the actor
 objective (with the other agents' actions frozen: the surrogate whose
 gradient the code claims), the critics and the latent policy; an
 independent forward written as a plain loop over agents and samples for

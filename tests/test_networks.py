@@ -121,7 +121,7 @@ def test_layouts_follow_the_algorithm_switches(algo):
     assert specs["policy"].in_dim == 5 + cfg.latent_dim
     assert specs["q"].in_dim == (7 + 2 * 2 if cfg.centralized else 5 + 2)
     assert specs["v"].in_dim == (7 if cfg.centralized else 5)
-    assert specs["q"].out_act == specs["v"].out_act == "none"  # notes 1.5 item 6, E14
+    assert specs["q"].out_act == specs["v"].out_act == "none"  # derivations 1.5 item 6, E14
     lay = buffer_layouts(dims, cfg)
     assert lay["critic"]["q/W0"][0] == 4  # the twin critics are one stack of 2N
     assert lay["target"] == {k: v for k, v in lay["critic"].items() if k.startswith("v/")}

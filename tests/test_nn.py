@@ -27,7 +27,8 @@ from tests.mlp_oracle import (
 )
 from vm3ac_ref.nn import MLPSpec, mlp_apply, mlp_backward_partial, mlp_init, tanh_backward
 
-KINK_MARGIN = 1e-4  # notes Sec. 5: FD steps (<~3e-5 in a pre-activation) never cross a ReLU kink
+KINK_MARGIN = 1e-4  # derivations Sec. 5: FD steps (<~3e-5 in a pre-activation) never
+# cross a ReLU kink
 LOOP_ATOL = 1e-12  # stacked vs per-agent matmul differ only by summation order (~1e-16 each)
 FORWARD_ATOL = 1e-12  # plain loop vs matmul: same products, different summation order
 KS_PMIN = 1e-3  # KS test of D-03's uniform law; a fixed seed, so this never flakes

@@ -1,4 +1,4 @@
-"""Tests of vm3ac_ref.optim: Adam (decision D-04, notes G15) and the Polyak update (G14).
+"""Tests of vm3ac_ref.optim: Adam (decision D-04, derivations G15) and the Polyak update (G14).
 
 Evidence used: Kingma & Ba's recurrence written out with plain Python floats
 one coordinate at a time; the closed form of the first step; the closed form
@@ -18,7 +18,7 @@ from vm3ac_ref.optim import AdamConfig, AdamState, adam_init, adam_step, polyak_
 
 SEQ_RTOL = 1e-13  # scalar vs vectorized Adam: the same operations, rounding only (~1e-16)
 FIRST_STEP_RTOL = 1e-12  # first step vs lr g / (|g| + eps): exact up to rounding of sqrt(g^2)
-POLYAK_ATOL = 1e-12  # notes G14: k <= 200 averagings accumulate ~k ulps of O(1) values
+POLYAK_ATOL = 1e-12  # derivations G14: k <= 200 averagings accumulate ~k ulps of O(1) values
 ROUND_SLACK = 1e-15  # absolute slack for the rounding of steps of size <= lr <= 0.1
 N_EXAMPLES = 30  # Hypothesis examples per property (runtime budget)
 

@@ -28,7 +28,7 @@ MONO = 1e-12
 ORACLE = 1e-8
 N_ACTIONS = (2, 3, 2)
 GAMMA = 0.8
-# Blahut-Arimoto vs BFGS restarts (notes 3.4: 300 sweeps match the best of the restarts).
+# Blahut-Arimoto vs BFGS restarts (derivations 3.4: 300 sweeps match the best of the restarts).
 N_BA_INSTANCES = 3
 N_BA_SWEEPS = 300
 N_BFGS_STARTS = 4
@@ -286,7 +286,7 @@ def test_improve_agent_keeps_a_deterministic_coordinated_profile_fixed():
     from tabular.games import coordination_game
 
     game = coordination_game(2)
-    table = np.array([[[1.0, 0.0], [0.0, 1.0]]])  # a = z: the optimum of notes 3.7
+    table = np.array([[[1.0, 0.0], [0.0, 1.0]]])  # a = z: the optimum of derivations 3.7
     policy = LatentPolicy((table, table.copy()), np.array([0.5, 0.5]))
     q = exact_q(policy)
     o = Objective(1.2)

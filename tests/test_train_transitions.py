@@ -10,7 +10,7 @@ back from the replay buffer and checked against the environment's dynamics:
 * on :class:`CounterEnv`, whose observation is the step counter, every stored
   value is also known exactly: ``obs[t]`` is the step within the episode and
   ``obs_next[t]`` the next one, including the final observation of an episode;
-* the episode boundary as documented (D-55, D-91, notes 1.4 item 6): a time
+* the episode boundary as documented (D-55, D-91, derivations 1.4 item 6): a time
   limit is stored as ``truncated = True, terminated = 0.0`` and bootstraps
   (``Q_hat = r + gamma V_bar(x')``), a real end as ``terminated = 1.0`` and
   does not (``Q_hat = r``); the next stored transition starts from the reset
@@ -132,7 +132,7 @@ def test_counter_env_stores_the_step_counter_and_the_documented_episode_end(tmp_
     assert np.array_equal(a["truncated"], ended & (not terminal))
 
     # The learner's target on the stored boundary transitions: truncation bootstraps,
-    # a real end does not (Q_hat = r + gamma (1 - d) V_bar(x'), notes 1.4 item 6).
+    # a real end does not (Q_hat = r + gamma (1 - d) V_bar(x'), derivations 1.4 item 6).
     idx = np.flatnonzero(ended)  # (E,)
     batch = run.buffer.gather(idx)
     algo = cfg.algo

@@ -3,7 +3,7 @@
 Evidence used: an independent re-implementation of one whole step written as
 plain loops over agents and partners with 1-agent networks of the core
 (``tests/mlp_oracle.py``: ``mlp_forward`` / ``mlp_backward``, the distributions' primitives,
-``optim.adam_step``); the Polyak closed form (notes G14); bitwise
+``optim.adam_step``); the Polyak closed form (derivations G14); bitwise
 determinism and immutability; the float64 step as a reference for float32.
 """
 
@@ -42,7 +42,7 @@ from vm3ac_ref.update import (
 )
 
 LOOP_RTOL, LOOP_ATOL = 1e-10, 1e-13  # batched vs loop: same terms, other summation order
-POLYAK_ATOL = 1e-12  # notes G14: k products of (1 - tau), each one rounding
+POLYAK_ATOL = 1e-12  # derivations G14: k products of (1 - tau), each one rounding
 F32_RTOL = 2e-4  # float32 step vs float64: a few layers of ~6e-8 rounding, then Adam's sign
 
 
@@ -53,7 +53,7 @@ def _one(params: dict, k: int) -> dict:
 
 
 class _Loop:
-    """One step computed agent by agent (notes 1.4 items 1-9), conditional estimator only."""
+    """One step computed agent by agent (derivations 1.4 items 1-9), conditional estimator only."""
 
     def __init__(self, state, batch, noise, cfg, dims):
         self.s, self.b, self.z, self.cfg, self.d = state, batch, noise, cfg, dims

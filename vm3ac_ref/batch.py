@@ -2,7 +2,7 @@
 
 :class:`Dims` (the sizes of a homogeneous N-agent environment), :class:`Batch`
 (a minibatch of transitions, Algorithm 1) and :class:`Noise` (every random
-number of one step, notes 1.4 item 1) are plain frozen dataclasses of arrays;
+number of one step, derivations 1.4 item 1) are plain frozen dataclasses of arrays;
 the ``check_*`` functions validate them once at the public entry points
 (``compute_gradients``, ``update_step``, ``policy_act``), never inside the
 inner loop.  A low module: NumPy and :mod:`vm3ac_ref._checks` only.
@@ -51,7 +51,7 @@ class Batch:
     x : (B, X)           critic input x_t
     obs : (N, B, O)      observations o^i_t
     actions : (N, B, A)  buffer actions a^i_t
-    rewards : (N, B)     r^i_t (a shared reward is broadcast, notes 1.5 item 9)
+    rewards : (N, B)     r^i_t (a shared reward is broadcast, derivations 1.5 item 9)
     x_next : (B, X)      x_{t+1}
     obs_next : (N, B, O) o^i_{t+1}
     terminated : (B,)    1.0 for a real end, 0.0 otherwise (a truncation bootstraps)
@@ -68,7 +68,7 @@ class Batch:
 
 @dataclass(frozen=True)
 class Noise:
-    """Every random number of one update step (notes 1.4 item 1, D-73).
+    """Every random number of one update step (derivations 1.4 item 1, D-73).
 
     Attributes
     ----------
@@ -100,7 +100,7 @@ def check_batch(batch: Batch, dims: Dims, dtype) -> int:
     if not np.all((batch.terminated == 0.0) | (batch.terminated == 1.0)):
         raise ValueError("batch.terminated: expected values 0.0 or 1.0 (D-76)")
     if np.any(np.abs(batch.actions) > 1.0):
-        raise ValueError("batch.actions: expected actions in [-1, 1] (notes 1.4 item 2)")
+        raise ValueError("batch.actions: expected actions in [-1, 1] (derivations 1.4 item 2)")
     return B
 
 

@@ -209,7 +209,7 @@ class VM3ACConfig(AlgorithmConfig):
         ``bound`` = beta/(N-1), the valid lower bound (erratum E1, D-61).
     entropy_estimator : str
         ``conditional``: log pi(a | o, z) with the generating z (L = 1, the
-        paper, notes 1.5 item 1); ``nce``: log (1/L) sum_l pi(a | o, z^l) with
+        paper, derivations 1.5 item 1); ``nce``: log (1/L) sum_l pi(a | o, z^l) with
         z^1 the generating z (a lower bound for every L, D-62).
     n_latent_samples : int
         L of eq:monte_policy for the ``nce`` estimator; 1 = the paper.
@@ -271,7 +271,7 @@ class VM3ACConfig(AlgorithmConfig):
         return self.algo != "i-sac"
 
     def mi_coefficient(self, n_agents: int) -> float:
-        """c of notes 1.4 item 4: beta/N (paper) or beta/(N-1) (bound); 0 without MI."""
+        """c of derivations 1.4 item 4: beta/N (paper) or beta/(N-1) (bound); 0 without MI."""
         if not self.uses_mi:
             return 0.0
         if self.mi_coef == "bound":

@@ -52,7 +52,7 @@ def clamp_log_std(raw: np.ndarray, lo: float = LOG_STD_MIN, hi: float = LOG_STD_
 
 
 def clamp_log_std_backward(d_log_std: np.ndarray, cache) -> np.ndarray:
-    """``d raw = d l * (hi - lo) / 2 * (1 - tanh(raw)^2)`` (notes G4)."""
+    """``d raw = d l * (hi - lo) / 2 * (1 - tanh(raw)^2)`` (derivations G4)."""
     t, lo, hi = cache
     return d_log_std * (0.5 * (hi - lo)) * (1.0 - t * t)
 
@@ -84,7 +84,7 @@ def squashed_gaussian_log_prob(mu: np.ndarray, log_std: np.ndarray, eps: np.ndar
     """``log pi(a)`` of ``a = tanh(mu + sigma eps)`` with the change-of-variables term.
 
     ``log pi = sum_d [ -eps_d^2 / 2 - log_std_d - log(2 pi) / 2 - log(1 - tanh(u_d)^2) ]``
-    (notes 1.4 item 2), the last term by :func:`log1m_tanh_sq`.
+    (derivations 1.4 item 2), the last term by :func:`log1m_tanh_sq`.
     Shapes: ``(..., A)`` -> ``(...)``.
     """
     _check_policy_inputs(mu, log_std, eps)
@@ -98,7 +98,7 @@ def squashed_gaussian_backward(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Total gradients of ``L(a, log pi)`` w.r.t. ``mu`` and ``log_std``, ``eps`` fixed.
 
-    With ``s = exp(log_std)``, ``a = tanh(u)`` (notes G5):
+    With ``s = exp(log_std)``, ``a = tanh(u)`` (derivations G5):
     ``da/dmu = 1 - a^2``, ``da/dlog_std = (1 - a^2) s eps``,
     ``dlogpi/dmu = 2 a``, ``dlogpi/dlog_std = -1 + 2 a s eps``.
     Shapes: ``d_a, mu, log_std, eps (..., A)``, ``d_logp (...)`` ->
@@ -121,7 +121,7 @@ def gaussian_log_q(a: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
     """``log N(a; mu, sigma^2 I) = -|a - mu|^2 / (2 sigma^2) - (d/2) log(2 pi sigma^2)``.
 
     The variational distribution of Sec. 4 with constant sigma (sigma_q,
-    decision D-06), full density including the constant (notes 1.5 item 7).
+    decision D-06), full density including the constant (derivations 1.5 item 7).
     Shapes: ``a, mu (..., A)`` -> ``(...)``.
     """
     check_float_array(a, "a")

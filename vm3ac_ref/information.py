@@ -2,14 +2,14 @@
 
 * ``log_q_pairs``: the variational log-densities
   ``lambda^{j|i} = log N(a^j; mu_xi^i([o^i, o^j, a^i, onehot_N(j)]), sigma_q^2 I)``
-  for every ordered pair (i, j != i), all pairs in one batched pass (notes 1.4
+  for every ordered pair (i, j != i), all pairs in one batched pass (derivations 1.4
   item 3);
 * ``term_a`` and ``mi_term``: term (a) ``lambda^{i|j}`` (agent j's net, erratum
-  E11) and ``M^i = sum_{j != i} [lambda^{i|j} + lambda^{j|i}]`` (notes 1.4 item 4);
+  E11) and ``M^i = sum_{j != i} [lambda^{i|j} + lambda^{j|i}]`` (derivations 1.4 item 4);
 * ``log_pi_estimate``: the estimator of ``log pi^i(a^i | o^i)`` in eq:practical_value
   and eq:loss_actor_va -- ``conditional`` ``log pi(a | o, z)`` with the
   generating z (L = 1, the paper) or ``nce`` ``log (1/L) sum_l pi(a | o, z^l)``
-  with ``z^1`` the generating z (notes 1.5 item 1, D-62, D-72).
+  with ``z^1`` the generating z (derivations 1.5 item 1, D-62, D-72).
 
 Index conventions: ``lam[i, m, b]`` is computed by agent i's net for its m-th
 partner ``j = partners[i, m]`` (:func:`vm3ac_ref.networks.partner_index`).
@@ -45,7 +45,7 @@ def log_q_pairs(
 ):
     """eq:qxiiij (Sec. 4.1): ``log q_xi^i(a^j | a^i, o^i, o^j)`` of every ordered pair (i, j).
 
-    Notes 1.4 item 3:
+    Derivations 1.4 item 3:
     ``lam[i, m, b] = -|a_tgt^j_b - mu^{i->j}_b|^2 / (2 sigma_q^2) - (A/2) log(2 pi sigma_q^2)``
     with ``j = partners[i, m]`` and ``mu^{i->j} = mu_xi^i([o^i, o^j, a_in^i, onehot_N(j)])``.
     ``a_in`` is the predicting agent's action (live in term (b)), ``a_tgt`` the
@@ -77,7 +77,7 @@ def log_q_pairs_backward(
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Gradients of :func:`log_q_pairs` w.r.t. xi and ``a_in``; ``a_tgt`` is a constant.
 
-    ``dlog q/dmu = (a^j - mu) / sigma_q^2`` (notes G6), then back through the
+    ``dlog q/dmu = (a^j - mu) / sigma_q^2`` (derivations G6), then back through the
     tanh MLP; the ``a^i`` rows of the input gradient are summed over partners.
     Shapes: ``d_lam (N, N-1, B)`` -> ``(grads of q_xi, d_a_in (N, B, A))``;
     ``out``: views to write the gradients into (``mlp_backward_partial``).
@@ -105,7 +105,7 @@ def term_a(lam: np.ndarray) -> np.ndarray:
 
 
 def mi_term(lam: np.ndarray) -> np.ndarray:
-    """The MI term ``M^i = sum_{j != i} [lambda^{i|j} + lambda^{j|i}]`` (notes 1.4 item 4).
+    """The MI term ``M^i = sum_{j != i} [lambda^{i|j} + lambda^{j|i}]`` (derivations 1.4 item 4).
 
     Shapes: ``lam (N, N-1, B)`` -> ``(N, B)``.
     """
@@ -140,7 +140,7 @@ def log_pi_estimate(mu: np.ndarray, log_std: np.ndarray, eps: np.ndarray, estima
     """eq:monte_policy (Sec. 4.1): the estimate of ``log pi^i(a^i | o^i)`` in the losses.
 
     ``conditional`` (L = 1): ``log pi(a | o, z)`` with the generating z, whose
-    negative mean estimates ``H(a | o, z) = H(a | o) - I(a; z | o)`` (notes 1.5 item 1).
+    negative mean estimates ``H(a | o, z) = H(a | o) - I(a; z | o)`` (derivations 1.5 item 1).
     ``nce``: ``log (1/L) sum_l pi(a | o, z^l)`` with ``z^1`` the generating z, a
     lower bound of ``H(a | o)`` for every L (InfoNCE structure; D-62).
     Shapes: ``mu, log_std (N, L, B, A)`` (policy heads at the L latents, the
@@ -164,10 +164,10 @@ def log_pi_backward(d_a: np.ndarray, d_logp: np.ndarray, cache):
     """Total gradients w.r.t. every policy head given ``dL/da (N, B, A)`` and ``dL/dlog pi (N, B)``.
 
     The action ``a = tanh(m_1 + s_1 eps)`` and the estimator are
-    differentiated together, eps held fixed (notes G5).  For ``nce``, with
+    differentiated together, eps held fixed (derivations G5).  For ``nce``, with
     softmax weights ``w_l``: ``dm_l = g w_l r / s_l``, ``dl_l = g w_l (r^2 - 1)``
     for ``l >= 2``, and ``u1`` collects ``g w_l (-r / s_l + 2 tanh u1)``
-    (notes G16).  Returns ``d_mu, d_log_std (N, L, B, A)``.
+    (derivations G16).  Returns ``d_mu, d_log_std (N, L, B, A)``.
     """
     estimator, mu, log_std, eps, w, aux = cache
     if estimator == "conditional":

@@ -1,11 +1,11 @@
 """The losses of VM3-AC (Sec. 4.1), one function per equation, each with its gradients.
 
-All losses of one update step use the same noise ``(z, eps)`` (notes 1.4 item
+All losses of one update step use the same noise ``(z, eps)`` (derivations 1.4 item
 1) and one parameter snapshot.  Conventions (style.md): ``V^i`` includes this
 step's entropy and log-q bonus; ``Q^i = r^i + gamma E[V_bar^i(x')]`` does not.
 Every loss is a per-agent batch mean ``(1/B) sum_b``; agent i's parameters
 receive only the gradient of agent i's loss (D-71).  Targets are plain arrays
-(stop-gradient by construction, notes G10-G12).
+(stop-gradient by construction, derivations G10-G12).
 
 Shapes: B batch, N agents, O observation, A action, Z latent, X critic input,
 L latents per transition (1 except for the ``nce`` estimator).
@@ -50,7 +50,7 @@ def value_target(
     """Target V_hat of eq:practical_value (Sec. 4.1), a constant of the V loss.
 
     ``V_hat^i_b = min(Q^{i,1}, Q^{i,2})(x_b, a~_b) - beta log pi^i(a~^i_b | o^i_b) + c M^i_b``
-    with fresh same-z actions ``a~`` (notes 1.4 item 5, 1.5 item 2), ``c`` =
+    with fresh same-z actions ``a~`` (derivations 1.4 item 5, 1.5 item 2), ``c`` =
     ``cfg.mi_coefficient(N)`` and ``M^i`` of :func:`vm3ac_ref.information.mi_term`.
     Shapes: every array ``(N, B)`` -> ``(N, B)``.
     """
@@ -63,7 +63,7 @@ def value_loss(
     """eq:practical_value (Sec. 4.1): ``L_V(psi^i) = (1/B) sum_b (V_psi^i(x_b) - V_hat^i_b)^2 / 2``.
 
     ``v``: the stacked value nets (``critic.group("v")``); ``v_in``: ``x (B, X)``
-    shared, or ``o (N, B, O)`` for I-SAC; ``v_hat (N, B)`` is a constant (notes G10).
+    shared, or ``o (N, B, O)`` for I-SAC; ``v_hat (N, B)`` is a constant (derivations G10).
     Returns ``(loss (N,), grads of v, values V^i(x_b) (N, B))``; ``out``: views
     (``critic.group("v")`` of a gradient buffer) the gradients are written into.
     """
@@ -79,7 +79,7 @@ def value_loss(
 def critic_target(
     rewards: np.ndarray, terminated: np.ndarray, v_bar_next: np.ndarray, gamma: float
 ) -> np.ndarray:
-    """Target Q_hat of eq:loss_critic2 (Sec. 4.1) with the terminal mask (notes 1.4 item 6).
+    """Target Q_hat of eq:loss_critic2 (Sec. 4.1) with the terminal mask (derivations 1.4 item 6).
 
     ``Q_hat^i_b = r^i_b + gamma (1 - d_b) V_bar^i(x'_b)``; a truncation has
     ``d = 0`` and bootstraps.  Shapes: ``rewards, v_bar_next (N, B)``,
@@ -95,7 +95,7 @@ def critic_loss(
 
     ``q``: the 2N stacked critics (``critic.group("q")``, ``Q^{i,k}`` at
     ``(k-1) N + i``); ``q_in``: ``[x, a]`` with buffer actions, ``(B, X + N A)``
-    shared or ``(N, B, O + A)`` for I-SAC; ``q_hat (N, B)`` a constant (notes G11).
+    shared or ``(N, B, O + A)`` for I-SAC; ``q_hat (N, B)`` a constant (derivations G11).
     Returns ``(loss (2, N), grads of q, values (2, N, B))``, ``values[k-1, i]
     = Q^{i,k}(x_b, a_b)``; ``out``: views the gradients are written into.
     """
@@ -146,7 +146,7 @@ def _actor_forward(actor: FlatParams, critic: FlatParams, obs, x, noise, cfg, di
     """Forward pass of eq:loss_actor_va; returns (per-agent loss (N,), aux, caches)."""
     n, c, beta = dims.n_agents, cfg.mi_coefficient(dims.n_agents), cfg.temperature
     a, log_pi, s_cache = sample_actions(actor.group("policy"), obs, noise, cfg)
-    a_sg = a if const is None else const.a_sg  # notes 1.5 item 5: same-z samples, sg
+    a_sg = a if const is None else const.a_sg  # derivations 1.5 item 5: same-z samples, sg
     q_all = critic.group("q")
     inp = actor_q_input(x, obs, a, a_sg, cfg.centralized)  # (N, B, I)
     q12, c12 = scalar_forward(q_all, np.concatenate([inp, inp]))  # (2N, B): both critics at once
@@ -212,12 +212,12 @@ def actor_loss(
     ``L^i = (1/B) sum_b [ -Q^{i,1}(x_b, a~^i_b(phi^i), sg(a~^{-i}_b))
     + beta log pi^i(a~^i_b | o^i_b)
     - c sum_{j != i} ( sg(lambda^{i|j}_b) + lambda^{j|i}_b(phi^i, xi^i; sg(a~^j_b)) ) ]``
-    (notes 1.4 item 7): term (a) ``lambda^{i|j}`` (agent j's net) is a constant,
+    (derivations 1.4 item 7): term (a) ``lambda^{i|j}`` (agent j's net) is a constant,
     the gradient flows through term (b) only; the critics are frozen.
     ``actor_q = "min"`` uses ``min(Q^{i,1}, Q^{i,2})``.  ``const=None`` takes
     the constants from this very pass (their values equal the live ones);
     passing ``const`` freezes them (the surrogate whose derivative the
-    gradients are, notes G7-G8).
+    gradients are, derivations G7-G8).
     Shapes: ``obs (N, B, O)``, ``x (B, X)`` -> ``(loss (N,), grads, aux)``;
     ``grads`` is keyed ``"policy/W0", ..., "qxi/W0", ...`` like the actor buffer;
     ``aux`` is the :class:`ActorRecord` of the pass.  ``out``: a buffer of the

@@ -20,7 +20,7 @@ The API has the shape of :mod:`vm3ac_ref.update` (``init_state``,
 ``TrainState`` and the ``Batch``/``Dims``/``Noise`` of :mod:`vm3ac_ref.networks`.
 Buffers (D-110): ``actor`` = ``policy/*``, ``critic`` = ``q/*``, ``target`` =
 ``policy/*`` then ``q/*``.  Every choice the paper leaves open is a decision
-D-110..D-117 of docs/decisions.md.
+D-110..D-116 of docs/decisions.md (D-117: docs/engineering.md).
 """
 
 from __future__ import annotations

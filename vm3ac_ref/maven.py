@@ -189,7 +189,7 @@ def _check_one_hot(z: np.ndarray, name: str) -> None:
 def sample_actions(policy: Mapping[str, np.ndarray], obs, z_in, eps, cfg: MAVENConfig):
     """Reparameterised ``a~^k = tanh(m_k + exp(l_k) eps^k)`` at ``[o^k, onehot(z)]`` and log pi.
 
-    The policy of D-118 (notes 1.4 item 2 with the categorical z).  Shapes:
+    The policy of D-118 (derivations 1.4 item 2 with the categorical z).  Shapes:
     ``obs (N, B, O)``, ``z_in (B, K)``, ``eps (N, B, A)`` -> ``a (N, B, A)``,
     ``log_pi (N, B)``; returns ``(a, log_pi, cache)``, the cache
     ``(mu, log_std, eps, mlp cache, u)``.
@@ -329,7 +329,7 @@ def check_maven_batch(batch: MAVENBatch, dims: Dims, cfg: MAVENConfig) -> int:
 
 
 def compute_gradients(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, dims: Dims):
-    """All losses and gradients of one step from one parameter snapshot (notes 1.4 item 9).
+    """All losses and gradients of one step from one parameter snapshot (derivations 1.4 item 9).
 
     Returns ``(grads, record)``: ``grads["actor"]`` (policy/*, disc/*) and
     ``grads["critic"]`` (q/*, v/*) flat like ``state.params``; ``record`` the
@@ -354,7 +354,8 @@ def compute_gradients(state: TrainState, batch: MAVENBatch, noise: Noise, cfg, d
 
 
 def polyak_targets(state: TrainState, cfg: MAVENConfig) -> TrainState:
-    """``V_bar <- tau V + (1 - tau) V_bar`` for every agent (notes 1.4 item 8); a new state."""
+    """``V_bar <- tau V + (1 - tau) V_bar`` for every agent (derivations 1.4 item 8);
+    a new state."""
     critic = state.params["critic"]
     v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, the target's layout
     return polyak_into_target(state, v_now, cfg.tau)

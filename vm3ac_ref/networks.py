@@ -3,12 +3,12 @@
 Per agent ``i`` (Sec. 4, table:app1; all MLPs have ``cfg.hidden`` ReLU layers):
 
 * policy ``pi^i(a | o^i, z)``: ``MLP_phi([o^i, z]) -> [m, l_raw]``, a tanh-squashed
-  diagonal Gaussian (notes 1.4 item 2, D-67);
+  diagonal Gaussian (derivations 1.4 item 2, D-67);
 * twin critics ``Q^{i,1}, Q^{i,2}(x, a)`` on ``[x, a^1, ..., a^N]`` (I-SAC:
-  ``[o^i, a^i]``), linear heads (notes 1.5 item 6, erratum E14; D-68);
+  ``[o^i, a^i]``), linear heads (derivations 1.5 item 6, erratum E14; D-68);
 * the value ``V^i(x)`` (I-SAC: ``V^i(o^i)``) and its target ``V_bar^i``, linear heads;
 * the variational mean ``mu_xi^i([o^i, o^j, a^i, onehot_N(j)])``, shared over the
-  partners ``j != i``, with a tanh head (notes 1.4 item 3, 1.5 item 4; D-69).
+  partners ``j != i``, with a tanh head (derivations 1.4 item 3, 1.5 item 4; D-69).
 
 Parameters of one network kind are stacked over agents (``W (N, in, out)``);
 the twin critics are one stack of ``2N`` networks, ``Q^{i,k}`` at index
@@ -42,7 +42,7 @@ def network_specs(dims: Dims, cfg: VM3ACConfig) -> dict[str, MLPSpec]:
     h = tuple(cfg.hidden)
     specs = {"policy": MLPSpec(O + cfg.latent_dim, h, 2 * A, "none")}  # [m, l_raw], D-67
     if cfg.uses_mi:
-        specs["qxi"] = MLPSpec(2 * O + A + N, h, A, "tanh")  # D-69, notes 1.5 item 6
+        specs["qxi"] = MLPSpec(2 * O + A + N, h, A, "tanh")  # D-69, derivations 1.5 item 6
     q_in, v_in = (X + N * A, X) if cfg.centralized else (O + A, O)  # D-68
     specs["q"] = MLPSpec(q_in, h, 1, "none")
     specs["v"] = MLPSpec(v_in, h, 1, "none")
@@ -109,7 +109,7 @@ def init_networks(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> dic
     """Initial ``actor``, ``critic`` and ``target`` buffers (D-03, D-66).
 
     Draw order: policy, q_xi (if present), q (all 2N), v; then ``V_bar <- V``
-    (notes Sec. 0, "psi_bar <- psi at init").
+    (derivations Sec. 0, "psi_bar <- psi at init").
     """
     return init_buffers(rng, BUFFER_GROUPS, network_stacks(dims, cfg), cfg.dtype)
 
@@ -136,7 +136,7 @@ def policy_input(obs: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 
 def policy_forward(policy: Mapping[str, np.ndarray], inp: np.ndarray, cfg: VM3ACConfig):
-    """Gaussian head of pi^k before squashing (notes 1.4 item 2, D-05, D-67).
+    """Gaussian head of pi^k before squashing (derivations 1.4 item 2, D-05, D-67).
 
     ``MLP_phi(inp) = [m, l_raw]``, ``l = l_min + (l_max - l_min)(tanh(l_raw) + 1)/2``.
     Shapes: ``inp (N, M, O + Z)`` -> ``mu, log_std (N, M, A)``; returns
@@ -213,7 +213,7 @@ def actor_q_input(
     """Critic input of eq:loss_actor_va: ``[x, sg(a^1).., a^i(phi^i), .., sg(a^N)]`` for critic i.
 
     Shapes: ``a_own, a_sg (N, B, A)`` -> ``(N, B, I)``; row ``i`` carries agent
-    i's live action and the other agents' stop-gradient actions (notes 1.5
+    i's live action and the other agents' stop-gradient actions (derivations 1.5
     item 5).  I-SAC: ``[o^i, a^i]``.
     """
     if not centralized:

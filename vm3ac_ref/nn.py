@@ -153,7 +153,7 @@ def mlp_backward_partial(
     param_grads: bool = True,
     out: Mapping[str, np.ndarray] | None = None,
 ) -> tuple[np.ndarray | None, dict[str, np.ndarray]]:
-    """Backward of :func:`mlp_apply` computing only what a loss needs (notes G1-G3).
+    """Backward of :func:`mlp_apply` computing only what a loss needs (derivations G1-G3).
 
     ``input_rows (n, R)`` selects the input features whose gradient is
     returned as ``dx (n, M, R)`` (e.g. agent i's own action columns of its

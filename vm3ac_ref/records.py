@@ -33,7 +33,7 @@ class Record:
 # ------------------------------------------------------------------ VM3-AC
 @dataclass(frozen=True)
 class ActorConstants:
-    """The stop-gradient inputs of eq:loss_actor_va (notes 1.4 item 7, 1.5 item 5).
+    """The stop-gradient inputs of eq:loss_actor_va (derivations 1.4 item 7, 1.5 item 5).
 
     Attributes
     ----------

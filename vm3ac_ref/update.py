@@ -1,6 +1,7 @@
-"""One VM3-AC gradient step for all agents at once (Sec. 4.1, Algorithm 1, notes 1.4 items 8-9).
+"""One VM3-AC gradient step for all agents at once (Sec. 4.1, Algorithm 1,
+derivations 1.4 items 8-9).
 
-Order (notes 1.4 item 9): from ONE parameter snapshot compute the actor loss
+Order (derivations 1.4 item 9): from ONE parameter snapshot compute the actor loss
 (eq:loss_actor_va with eq:qxiiij), the V target and loss (eq:practical_value)
 and the critic targets and losses (eq:loss_critic1/2); then one Adam step on
 each optimizer's flat buffer (``actor`` = policies and q_xi, ``critic`` =
@@ -83,7 +84,8 @@ def init_state(rng: np.random.Generator, dims: Dims, cfg: VM3ACConfig) -> TrainS
 
 
 def sample_noise(rng: np.random.Generator, batch_size: int, dims: Dims, cfg: VM3ACConfig) -> Noise:
-    """The noise of one step (notes 1.4 item 1, D-73): ``z (B, Z)``, ``eps (N, B, A)``, ``z_extra``.
+    """The noise of one step (derivations 1.4 item 1, D-73): ``z (B, Z)``,
+    ``eps (N, B, A)``, ``z_extra``.
 
     Drawn in this order as float64 standard normals and stored in
     ``cfg.dtype``; ``z_extra (L-1, B, Z)`` is empty unless ``nce`` (D-62).
@@ -113,7 +115,7 @@ def check_state(state: TrainState, dims: Dims, cfg: VM3ACConfig) -> None:
 def compute_gradients(
     state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
 ) -> tuple[dict[str, FlatParams], StepRecord]:
-    """All losses and gradients of one step from one parameter snapshot (notes 1.4 item 9).
+    """All losses and gradients of one step from one parameter snapshot (derivations 1.4 item 9).
 
     Returns ``(grads, record)``: ``grads["actor"], grads["critic"]`` flat like
     ``state.params``; ``record`` is the :class:`StepRecord` of the step
@@ -151,7 +153,8 @@ def compute_gradients(
 
 # -------------------------------------------------------------------- step
 def polyak_targets(state: TrainState, cfg: VM3ACConfig) -> TrainState:
-    """``psi_bar <- tau psi + (1 - tau) psi_bar``, every agent (notes 1.4 item 8); a new state."""
+    """``psi_bar <- tau psi + (1 - tau) psi_bar``, every agent (derivations 1.4 item 8);
+    a new state."""
     critic = state.params["critic"]
     v_now = critic.flat[critic.slice_of("v")]  # (P_v,) view, same layout as the target
     return polyak_into_target(state, v_now, cfg.tau)
@@ -178,7 +181,7 @@ def step_info(record: StepRecord) -> dict[str, float]:
 def update_step(
     state: TrainState, batch: Batch, noise: Noise, cfg: VM3ACConfig, dims: Dims
 ) -> tuple[TrainState, dict[str, float]]:
-    """One gradient step for every agent (Algorithm 1's inner loop, notes 1.4 items 8-9).
+    """One gradient step for every agent (Algorithm 1's inner loop, derivations 1.4 items 8-9).
 
     Gradients from one snapshot (:func:`compute_gradients`), Adam on each
     flat buffer (D-04), then Polyak of ``V_bar`` iff ``target_update ==

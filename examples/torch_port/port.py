@@ -214,7 +214,7 @@ class Port:
         a, N = rec["actions"], self.dims["n_agents"]
         beta, c = self.der["temperature"], self.der["mi_coefficient"]
         q1, q2 = [], []
-        for i in range(N):  # own action live, the others stop-gradient (notes 1.5 item 5)
+        for i in range(N):  # own action live, the others stop-gradient (derivations 1.5 item 5)
             acts = [a[j] if j == i else a[j].detach() for j in range(N)]
             qi = self.q_pair(batch["x"], batch["obs"], acts, i)
             q1.append(qi[0])

@@ -6,7 +6,7 @@ arrays with agents as the first axis:
 - ``reset(seed) -> (obs (N, O), x (X,))``
 - ``step(actions (N, A)) -> StepResult``
 
-Contract (docs/decisions.md):
+Contract (docs/decisions.md, docs/engineering.md):
 
 - Actions are in the policy's range [-1, 1]; entries outside are clipped to
   it, then mapped affinely onto each agent's Box, ``(high + low) / 2 + a (high - low) / 2``,

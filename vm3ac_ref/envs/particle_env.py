@@ -16,7 +16,7 @@ subclass obtains by applying its observation function to the buffer's own
 positions (the function only rearranges entries, so the gather returns what
 the function would, D-160).
 
-Conventions (documented in docs/decisions.md):
+Conventions (documented in docs/decisions.md and docs/engineering.md):
 
 - Actions are 2-D forces in [-1, 1]^2; out-of-range entries are clipped,
   NaN/inf raise ``ValueError`` (D-41).
