@@ -291,7 +291,7 @@ def test_latent_policy_gradient_matches_central_differences(seed):
     x0, z = rng.normal(size=(4, 7)), rng.integers(0, 3, size=4)
     R = rng.normal(scale=3.0, size=4)
     zpol = copies(state.params["latent"].group("zpol"))
-    _, grads, _ = M.latent_policy_loss(zpol, x0, z, R, CFG.latent_entropy)
+    _, grads, _, _ = M.latent_policy_loss(zpol, x0, z, R, CFG.latent_entropy)
 
     def f(p):
         return M.latent_policy_loss(p, x0, z, R, CFG.latent_entropy)[0]
@@ -309,7 +309,7 @@ def test_reinforce_is_unbiased_by_exact_enumeration_over_the_latents():
     probs, _ = M.latent_probs(state.params, x0, CFG)
     expected = {}
     for k in range(3):
-        _, g, _ = M.latent_policy_loss(zpol, x0, np.array([k]), R[k : k + 1], CFG.latent_entropy)
+        _, g, _, _ = M.latent_policy_loss(zpol, x0, np.array([k]), R[k : k + 1], CFG.latent_entropy)
         for name, v in g.items():
             expected[name] = expected.get(name, 0.0) + probs[0, k] * v
 
@@ -397,7 +397,7 @@ def test_on_episode_end_is_one_adam_step_of_reinforce():
     returns = np.array([1.0, 2.0, 6.0])  # per agent: averaged to R = 3
     new, info = M.on_episode_end(state, x0, 2, returns, CFG, DIMS)
     zpol = state.params["latent"].group("zpol")
-    _, g, _ = M.latent_policy_loss(zpol, x0[None], np.array([2]), np.array([3.0]), 0.2)
+    _, g, _, _ = M.latent_policy_loss(zpol, x0[None], np.array([2]), np.array([3.0]), 0.2)
     g_flat = np.concatenate([g[k.split("/")[1]].ravel() for k in state.params["latent"].names()])
     expected = state.params["latent"].flat - CFG.lr * g_flat / (np.abs(g_flat) + 1e-8)  # G15
     assert np.allclose(new.params["latent"].flat, expected, rtol=ADAM_RTOL, atol=0)

@@ -429,7 +429,7 @@ def latent_policy_loss(zpol: Mapping[str, np.ndarray], x0, latent, returns, eta:
     ``L(omega) = (1/E) sum_e [ -R_e log p_omega(z_e | x0_e) - eta H(p_omega(. | x0_e)) ]``,
     no baseline; with ``g = softmax``: ``dL/dlogits = (1/E) [ -R (onehot - g)
     + eta g (log g + H) ]``.  Shapes: ``x0 (E, X)``, ``latent, returns (E,)`` ->
-    ``(loss, grads of zpol, entropy (E,))``.
+    ``(loss, grads of zpol, entropy (E,), probabilities p_omega(. | x0) (E, K))``.
     """
     E = x0.shape[0]
     logits, cache = mlp_apply(zpol, x0[None], "none")  # (1, E, K)
@@ -440,7 +440,7 @@ def latent_policy_loss(zpol: Mapping[str, np.ndarray], x0, latent, returns, eta:
     loss = float(np.mean(-returns * logp[np.arange(E), latent] - eta * H))
     d_logits = (-returns[:, None] * (onehot - p) + eta * p * (logp + H[:, None])) / E  # (E, K)
     _, grads = mlp_backward_partial(d_logits[None], cache, None, True)
-    return loss, grads, H
+    return loss, grads, H, p
 
 
 def on_episode_end(state: TrainState, x0, latent: int, episode_return, cfg: MAVENConfig, dims):
@@ -462,10 +462,12 @@ def on_episode_end(state: TrainState, x0, latent: int, episode_return, cfg: MAVE
     latent_input(z, cfg)  # validates the latent
     buf = state.params["latent"]
     R_arr = np.array([R], dtype=x0.dtype)  # (1,)
-    loss, g, H = latent_policy_loss(buf.group("zpol"), x0[None], z, R_arr, cfg.latent_entropy)
+    loss, g, H, p = latent_policy_loss(buf.group("zpol"), x0[None], z, R_arr, cfg.latent_entropy)
     grads = {"latent": flatten_grads(buf, {f"zpol/{k}": v for k, v in g.items()})}
     new = adam_steps(state, grads, ("latent",), cfg.lr, count=False)  # not a gradient step
-    return new, {"loss_latent": loss, "latent_entropy": float(H[0])}
+    # What the step used, for an observer (golden traces record it, D-188).
+    used = {"probs": p[0], "grads": grads["latent"], "return": R_arr[0]}
+    return new, {"loss_latent": loss, "latent_entropy": float(H[0]), **used}
 
 
 # ----------------------------------------------------------------- execution

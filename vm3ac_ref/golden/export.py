@@ -190,22 +190,7 @@ class TraceObserver(TrainObserver):
     def on_episode_end(self, run, event) -> None:
         if self.family.name != "maven" or self.cfg.latent_policy != "learned":
             return
-        info, ep = dict(event.info), event.episode
-        if "grads" not in info:
-            # maven.on_episode_end's info does not carry p_omega, the gradient and R
-            # yet: the same functions on the same inputs, once more (bitwise equal;
-            # open item of D-188).  Once it does, its values are used instead.
-            from vm3ac_ref import maven
-            from vm3ac_ref._state import flatten_grads
-
-            dt, lat = np.dtype(self.cfg.dtype), event.targets.params["latent"]
-            R = np.array([float(np.mean(ep.ret))], dtype=dt)
-            x0, k = ep.x0, np.array([ep.latent])
-            _, g, _ = maven.latent_policy_loss(lat.group("zpol"), x0[None], k, R,
-                                               self.cfg.latent_entropy)  # fmt: skip
-            probs, _ = maven.latent_probs(event.targets.params, x0[None], self.cfg)
-            info["grads"] = flatten_grads(lat, {f"zpol/{n}": v for n, v in g.items()})
-            info |= {"probs": probs[0], "return": R[0]}
+        info, ep = event.info, event.episode  # what maven.on_episode_end used
         inputs = {"x0": ep.x0, "latent": ep.latent, "return": info["return"]}
         step = {"probs": info["probs"], "loss": info["loss_latent"], "grads": info["grads"]}
         t = event.step - 1  # the environment step that ended the episode
