@@ -1,5 +1,6 @@
-"""One VM3-AC gradient step for all agents at once (Sec. 4.1, Algorithm 1,
-derivations 1.4 items 8-9).
+"""The VM3-AC family's update: one gradient step for all agents at once (Sec. 4.1,
+Algorithm 1, derivations 1.4 items 8-9), for VM3-AC and its reductions MA-SAC,
+MA-AC, I-SAC and dim(z) = 0 (MADDPG and MAVEN have their own modules).
 
 Order (derivations 1.4 item 9): from ONE parameter snapshot compute the actor loss
 (eq:loss_actor_va with eq:qxiiij), the V target and loss (eq:practical_value)
