@@ -262,7 +262,7 @@ def test_every_cited_erratum_exists():
 
 
 def test_nothing_cites_the_replaced_spec_document():
-    # Enabled once /work/coord/repoint.py has rewritten the old citations.
+    # The equations are cited from docs/derivations.md, which is in the repository.
     left = [f"{where}: {m.group(0)!r}" for where, m in _citations(OLD_DOC)]
     left += [f"{where}: {m.group(0)!r}" for where, m in _citations(OLD_CITE)]
     assert not left, "citations of the replaced document (cite docs/derivations.md):\n" + "\n".join(
