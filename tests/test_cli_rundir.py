@@ -180,7 +180,8 @@ def test_out_into_a_non_empty_directory_that_is_not_a_run_is_refused(tmp_path, c
     (out / name).write_text("precious\n")
     assert cli.main(train_args(out)) == cli.EXIT_CONFIG
     line = one_error_line(capsys.readouterr().err)
-    assert f"{out}: not empty and not a run directory" in line
+    # the message names the user's files, not the lock this process took to look
+    assert f"{out}: not empty and not a run directory (it holds {name})" in line
     assert sorted(p.name for p in out.iterdir()) == [name]
     assert (out / name).read_text() == "precious\n"
 

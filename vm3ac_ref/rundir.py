@@ -362,7 +362,7 @@ def check_new_run(directory: str | os.PathLike, new: Mapping) -> None:
     d = Path(directory)
     kind = classify(d)
     if kind == NOT_A_RUN:
-        names = sorted(p.name for p in d.iterdir())
+        names = sorted(p.name for p in d.iterdir() if p.name != LOCK)  # ours, not the user's
         shown = ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
         raise ValueError(
             f"{d}: not empty and not a run directory (it holds {shown}); "
