@@ -38,3 +38,24 @@ def flat(trace, k, when, buf) -> FlatParams:
     layout = trace.meta["layout"][buf]
     arrays = {e["name"]: t_(trace, k, f"{when}/{buf}/{e['name']}") for e in layout}
     return FlatParams.from_arrays(arrays)
+
+
+def check_shapes(manifest: dict, sizes: dict[str, int], widths: dict[str, tuple]) -> None:
+    """Each tensor's shape is its kind's dimension tokens read with ``sizes``.
+
+    A token ``in<k>`` / ``out<k>`` of a parameter of network ``net`` is that
+    network's layer width ``widths[net][k]`` / ``widths[net][k + 1]``; every
+    kind must also carry its meaning and equation (docs/golden-format.md).
+    """
+    for e in manifest["tensors"]:
+        kind = manifest["kinds"][e["kind"]]
+        assert kind["meaning"] and kind["equation"], e["kind"]
+        net = e["kind"].split("/")[-2] if e["kind"].split("/")[-1][0] in "Wb" else None
+        expected = []
+        for tok in kind["dims"]:
+            if tok.startswith(("in", "out")):
+                layer = int(tok.lstrip("inout"))
+                expected.append(widths[net][layer + tok.startswith("out")])
+            else:
+                expected.append(sizes[tok])
+        assert e["shape"] == expected, (e["name"], kind["dims"])

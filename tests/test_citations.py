@@ -24,10 +24,11 @@ every citation it cannot resolve.
 
 from __future__ import annotations
 
-import importlib
 import os
 import re
 from pathlib import Path
+
+from tests.test_claims_index import _resolves
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -162,22 +163,6 @@ def test_every_cited_derivations_unit_exists():
     assert not missing, "citations of units docs/derivations.md does not define:\n" + "\n".join(
         missing
     )
-
-
-def _resolves(dotted: str) -> bool:
-    """Whether ``package.module.attr...`` names an importable object."""
-    parts = dotted.split(".")
-    for k in range(len(parts), 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:k]))
-        except ImportError:
-            continue
-        for attr in parts[k:]:
-            if not hasattr(obj, attr):
-                return False
-            obj = getattr(obj, attr)
-        return True
-    return False
 
 
 def test_derivations_names_only_existing_code_and_files():

@@ -17,7 +17,7 @@ import pytest
 from scipy import special, stats
 
 from tests import golden_common
-from tests.golden_common import DIMS, DIMS_CN3, SMALL, K, copy_tensors, t_
+from tests.golden_common import DIMS, DIMS_CN3, SMALL, K, check_shapes, copy_tensors, t_
 from tests.gradcheck import GRAD_RTOL, grad_rel_errors
 from vm3ac_ref import cli, golden
 from vm3ac_ref.algorithms import resolve_config
@@ -319,18 +319,7 @@ def test_baseline_shapes_match_their_dimension_letters(base_ref):
     sizes = {"N": n, "2N": 2 * n, "C": 2, "B": 8, "O": DIMS.obs_dim, "A": DIMS.act_dim}
     sizes |= {"X": DIMS.x_dim, "Z": man["derived"]["latent_dim"], "1": 1}
     widths = _widths(algo, config.algo)
-    for e in man["tensors"]:
-        kind = man["kinds"][e["kind"]]
-        assert kind["meaning"] and kind["equation"], e["kind"]
-        net = e["kind"].split("/")[-2] if e["kind"].split("/")[-1][0] in "Wb" else None
-        expected = []
-        for tok in kind["dims"]:
-            if tok.startswith(("in", "out")):
-                layer = int(tok.lstrip("inout"))
-                expected.append(widths[net][layer + tok.startswith("out")])
-            else:
-                expected.append(sizes[tok])
-        assert e["shape"] == expected, (e["name"], kind["dims"])
+    check_shapes(man, sizes, widths)
     assert any("/noise/" in e["name"] for e in man["tensors"]) == (algo == "maven")  # D-117
 
 

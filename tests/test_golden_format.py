@@ -16,7 +16,7 @@ import sys
 
 import pytest
 
-from tests.golden_common import DIMS, export
+from tests.golden_common import DIMS, check_shapes, export
 from vm3ac_ref import golden
 
 
@@ -45,18 +45,7 @@ def test_every_shape_matches_its_dimension_letters(ref):
         "q": (DIMS.x_dim + DIMS.n_agents * DIMS.act_dim, 16, 16, 1),
         "v": (DIMS.x_dim, 16, 16, 1),
     }
-    for e in man["tensors"]:
-        kind = man["kinds"][e["kind"]]
-        assert kind["meaning"] and kind["equation"], e["kind"]
-        net = e["kind"].split("/")[-2] if e["kind"].split("/")[-1][0] in "Wb" else None
-        expected = []
-        for tok in kind["dims"]:
-            if tok.startswith(("in", "out")):
-                layer = int(tok.lstrip("inout"))
-                expected.append(widths[net][layer + tok.startswith("out")])
-            else:
-                expected.append(sizes[tok])
-        assert e["shape"] == expected, (e["name"], kind["dims"])
+    check_shapes(man, sizes, widths)
 
 
 def test_same_command_writes_identical_bytes_and_checksums_hold(tmp_path, ref):
