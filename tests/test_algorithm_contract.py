@@ -52,15 +52,10 @@ def small_config(name: str, **overrides):
     return kind(**{"algo": name, **SMALL, **specific, **overrides})
 
 
-def random_batch(rng: np.random.Generator, alg, cfg, dims: Dims = DIMS):
-    """Random transitions (some terminated, actions in (-1, 1)) as the update takes them.
-
-    The episode latents (ints in [0, 2), a valid category of every MAVEN) are
-    given to the algorithm's ``with_latent`` hook, which ignores them unless
-    the update reads them.
-    """
-    N, O, A, X, B = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim, cfg.batch_size
-    batch = Batch(
+def random_transitions(rng: np.random.Generator, dims: Dims, B: int) -> Batch:
+    """``B`` random transitions: some terminated, actions in (-1, 1)."""
+    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
+    return Batch(
         x=rng.normal(size=(B, X)),
         obs=rng.normal(size=(N, B, O)),
         actions=rng.uniform(-0.99, 0.99, size=(N, B, A)),
@@ -69,7 +64,17 @@ def random_batch(rng: np.random.Generator, alg, cfg, dims: Dims = DIMS):
         obs_next=rng.normal(size=(N, B, O)),
         terminated=(rng.random(B) < 0.4).astype(np.float64),
     )
-    return alg.with_latent(batch, rng.integers(0, 2, size=B))
+
+
+def random_batch(rng: np.random.Generator, alg, cfg, dims: Dims = DIMS):
+    """Random transitions as the update takes them.
+
+    The episode latents (ints in [0, 2), a valid category of every MAVEN) are
+    given to the algorithm's ``with_latent`` hook, which ignores them unless
+    the update reads them.
+    """
+    batch = random_transitions(rng, dims, cfg.batch_size)
+    return alg.with_latent(batch, rng.integers(0, 2, size=cfg.batch_size))
 
 
 def target_source(name: str, state) -> np.ndarray:

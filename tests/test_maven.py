@@ -26,6 +26,7 @@ from scipy import special
 
 from tests.gradcheck import GRAD_RTOL, grad_rel_error, grad_rel_errors, numerical_grad, rel_error
 from tests.product_game import ProductGame
+from tests.test_algorithm_contract import random_transitions
 from vm3ac_ref import maven as M
 from vm3ac_ref.batch import Batch, Dims
 from vm3ac_ref.buffer import ReplayBuffer
@@ -57,17 +58,7 @@ CFG = MAVENConfig(
 
 def random_batch(rng: np.random.Generator, dims: Dims, B: int, K: int) -> M.MAVENBatch:
     """Random transitions with episode latents in [0, K), some terminated, actions in (-1, 1)."""
-    N, O, A, X = dims.n_agents, dims.obs_dim, dims.act_dim, dims.x_dim
-    batch = Batch(
-        x=rng.normal(size=(B, X)),
-        obs=rng.normal(size=(N, B, O)),
-        actions=rng.uniform(-0.99, 0.99, size=(N, B, A)),
-        rewards=rng.normal(size=(N, B)),
-        x_next=rng.normal(size=(B, X)),
-        obs_next=rng.normal(size=(N, B, O)),
-        terminated=(rng.random(B) < 0.4).astype(np.float64),
-    )
-    return M.with_latent(batch, rng.integers(0, K, size=B))
+    return M.with_latent(random_transitions(rng, dims, B), rng.integers(0, K, size=B))
 
 
 def perturbed(params: FlatParams, rng: np.random.Generator, scale: float = 0.1) -> FlatParams:
