@@ -16,7 +16,12 @@ networks (two hidden layers of 128, Appendix E), with ONE BLAS thread
   matmul rate the whole step achieves;
 * ``replay``: the same products replayed alone on contiguous operands, i.e. the
   best the step could do if everything but the products were free;
-  ``adam``: the two Adam steps alone.  Together they say what limits it.
+  ``adam``: the two Adam steps alone.  Together they say what limits it;
+* ``bound`` = (MFLOP / (replay + adam)) / ref rate: the fraction the step would
+  reach if everything but its products and its Adam steps took no time -- an
+  estimate of the ceiling of this NumPy design (the products cannot run faster
+  than the BLAS runs them on these shapes, and Adam is fourteen passes over the
+  parameters in any NumPy formulation of its formula).
 
     python benchmarks/update.py [--envs cn3 mw3] [--repeats 40] [--batch 128]
                                 [--allocator both|default|tuned]
@@ -148,7 +153,7 @@ def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
             adam_step(state.params[k].flat, grads[k].flat, state.adam[k], adam_cfg)
 
     flops = sum(r[2] for r in record)
-    return {
+    row = {
         "env": name,
         "dtype": dtype,
         "dims": dims,
@@ -161,6 +166,8 @@ def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
         "replay_ms": 1e3 * _replay_seconds(record, dtype, repeats),
         "adam_ms": 1e3 * median_seconds(both_adams, repeats),
     }
+    row["bound"] = flops / (1e-3 * (row["replay_ms"] + row["adam_ms"])) / ref_rate
+    return row
 
 
 def format_row(r: dict, alloc: str) -> str:
@@ -168,7 +175,8 @@ def format_row(r: dict, alloc: str) -> str:
     d = r["dims"]
     numbers = (
         f"{r['env']:5} {r['dtype']:8} {alloc:7} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
-        f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f}"
+        f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f} "
+        f"{r['bound']:5.2f}"
     )
     return f"{numbers}  ({d.n_agents}, {d.obs_dim}, {d.act_dim}, {d.x_dim}) from {r['source']}"
 
@@ -193,7 +201,8 @@ def main(argv=None) -> None:
     if not args.no_header:
         print(
             f"{'env':5} {'dtype':8} {'alloc':7} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} "
-            f"{'ref GF/s':>8} {'fraction':>8} {'replay ms':>9} {'adam ms':>7}  dims (N, O, A, X)"
+            f"{'ref GF/s':>8} {'fraction':>8} {'replay ms':>9} {'adam ms':>7} {'bound':>5}  "
+            "dims (N, O, A, X)"
         )
     with threadpool_limits(1):
         for name in args.envs:

@@ -25,6 +25,7 @@ from tests.mlp_oracle import (
     relu_forward,
     tanh_forward,
 )
+from vm3ac_ref import nn as nn_module
 from vm3ac_ref.nn import MLPSpec, mlp_apply, mlp_backward_partial, mlp_init, tanh_backward
 
 KINK_MARGIN = 1e-4  # derivations Sec. 5: FD steps (<~3e-5 in a pre-activation) never
@@ -125,6 +126,26 @@ def test_relu_forward_and_mask_are_exact():
     y, mask = relu_forward(x)
     np.testing.assert_array_equal(y, np.maximum(x, 0.0))
     np.testing.assert_array_equal(mask, [[[False, False, False, True, True]]])
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_engine_relu_is_bitwise_np_maximum_with_zero(dtype):
+    """mlp_apply's ReLU (an array-array maximum with cached zeros, D-197) gives the bytes of
+    np.maximum(y, 0.0), signed zeros and NaN included, and leaves its zeros untouched."""
+    x = np.array([-2.0, -0.0, 0.0, 1e-30, 3.5, np.nan, -np.inf, np.inf], dtype)[None, :, None]
+    params = {  # one input and one hidden unit: the pre-activations are the samples x
+        "W0": np.ones((1, 1, 1), dtype),
+        "b0": np.full((1, 1, 1), -0.0, dtype),  # x + (-0.0) == x, signed zeros kept
+        "W1": np.ones((1, 1, 1), dtype),
+        "b1": np.zeros((1, 1, 1), dtype),
+    }
+    with np.errstate(invalid="ignore"):
+        _, (layers, _, _) = mlp_apply(params, x, "none")
+        expected = np.maximum(np.matmul(x, params["W0"]) + params["b0"], 0.0)
+    hidden = layers[1][0]  # the input of layer 1 = the ReLU output, (1, 8, 1)
+    assert hidden.tobytes() == expected.tobytes()
+    zeros = nn_module.zeros_like_cached(hidden)
+    assert not zeros.flags.writeable and not np.any(zeros)
 
 
 # ------------------------------------------------------------------ G3: MLP

@@ -29,6 +29,25 @@ import numpy as np
 
 OUT_ACTIVATIONS = ("none", "tanh")
 
+# Read-only zero arrays by (shape, dtype) for the ReLU (D-197): ``np.maximum(y, zeros)``
+# is the same elementwise maximum as ``np.maximum(y, 0.0)`` (bitwise), and numpy 2.x
+# runs the array-array form about four times faster than the array-scalar one.  At
+# most _MAX_ZEROS shapes are kept (a training run uses a handful).
+_ZEROS: dict[tuple[tuple[int, ...], np.dtype], np.ndarray] = {}
+_MAX_ZEROS = 64
+
+
+def zeros_like_cached(y: np.ndarray) -> np.ndarray:
+    """A read-only zero array of ``y``'s shape and dtype, made once and reused (D-197)."""
+    key = (y.shape, y.dtype)
+    zeros = _ZEROS.get(key)
+    if zeros is None:
+        if len(_ZEROS) >= _MAX_ZEROS:
+            _ZEROS.clear()
+        zeros = _ZEROS[key] = np.zeros(y.shape, y.dtype)
+        zeros.flags.writeable = False
+    return zeros
+
 
 def tanh_backward(dy: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``dx = dy * (1 - tanh(x)^2)`` from the cached output ``y``."""
@@ -138,7 +157,7 @@ def mlp_apply(
         y = np.matmul(h, W)  # (n, M, H_k)
         y += params[f"b{k}"]
         if k < n_layers - 1:
-            np.maximum(y, 0.0, out=y)  # ReLU
+            np.maximum(y, zeros_like_cached(y), out=y)  # ReLU (D-197)
         elif out_act == "tanh":
             np.tanh(y, out=y)
         layers.append((h, W))
