@@ -10,8 +10,8 @@ import pytest
 from scipy import stats
 
 from vm3ac_ref import cli, report
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.io import write_csv, write_json
-from vm3ac_ref.sweep_spec import _resolve_config
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 # Intervals and p-values against scipy / the Welch formula: a handful of float operations.
@@ -84,7 +84,7 @@ def make_run(root, name, env, algo, seed, returns, overrides=(), total=None, hea
     d.mkdir(parents=True)
     steps = np.arange(len(returns)) * 100
     ov = {**FIXED, **dict(overrides), "seed": seed, "total_steps": total or int(steps[-1])}
-    config = _resolve_config(env, algo, ov)
+    config = resolve_config(env, algo, ov, training=True)
     write_json(d / "config.json", {**config.to_dict(), "seed": seed, "version": "0"})
     header = header or NEW_HEADER
     rows = []

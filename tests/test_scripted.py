@@ -9,10 +9,10 @@ import pytest
 
 from vm3ac_ref import cli, scripted
 from vm3ac_ref import train as T
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.envs.navigation import parallel_env as navigation
 from vm3ac_ref.envs.registry import make_array_env
 from vm3ac_ref.seeding import child_seed, execution_seeds, stream_seed
-from vm3ac_ref.sweep_spec import _resolve_config
 
 EPISODES = 10
 POLICIES = ("random", "zero", "script")
@@ -24,7 +24,9 @@ STILL_RTOL = 1e-6
 
 
 def test_evaluation_starts_are_the_training_evaluations_reset_seeds():
-    config = _resolve_config("cn3", "ma-sac", {"hidden": "8", "eval_episodes": 3, "seed": 5})
+    config = resolve_config(
+        "cn3", "ma-sac", {"hidden": "8", "eval_episodes": 3, "seed": 5}, training=True
+    )
     env = make_array_env("cn3")
     dims = T.env_dims(env)
     params = T.new_run(config, dims).state.params

@@ -20,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from vm3ac_ref import cli, sweep, sweep_spec
+from vm3ac_ref.algorithms import resolve_config
 from vm3ac_ref.io import read_csv, read_json, write_csv, write_json
 
 TINY_SET = """
@@ -73,7 +74,7 @@ def run_cli(*argv, cwd=None) -> subprocess.CompletedProcess:
 def test_cli_value_reads_back_through_the_config_parser():
     assert sweep_spec.cli_value([64, 64]) == "64,64" and sweep_spec.cli_value(True) == "True"
     assert sweep_spec.cli_value(0.05) == "0.05" and sweep_spec.cli_value(3) == "3"
-    cfg = sweep_spec._resolve_config("cn3", "vm3ac", {"hidden": sweep_spec.cli_value([64, 32])})
+    cfg = resolve_config("cn3", "vm3ac", {"hidden": sweep_spec.cli_value([64, 32])}, training=True)
     assert cfg.algo.hidden == (64, 32)
     with pytest.raises(ValueError, match="expected a number"):
         sweep_spec.cli_value({"a": 1})

@@ -53,11 +53,6 @@ def name_part(text: str) -> str:
     return "".join(c if c in NAME_CHARS else "_" for c in text)
 
 
-def _resolve_config(env: str, algo: str, overrides: Mapping[str, object]):
-    """The RunConfig that ``vm3ac train`` builds from these arguments (cli.cmd_train, D-175)."""
-    return resolve_config(env, algo, overrides, training=True)
-
-
 def _env_kwargs(pairs: list[str]) -> dict:
     """``--env-set`` pairs as ``vm3ac train`` parses them (D-174)."""
     return parse_env_sets(pairs)
@@ -171,7 +166,7 @@ def _make_run(root: Path, group: Mapping, env, algo, axes, seed) -> RunSpec:
     overrides: dict[str, object] = {**sets, "seed": seed, "total_steps": total}
     if env_sets:
         overrides["env_kwargs"] = _env_kwargs([f"{k}={v}" for k, v in env_sets.items()])
-    config = _resolve_config(env, algo, overrides)
+    config = resolve_config(env, algo, overrides, training=True)  # as cli.cmd_train, D-175
     if total % config.train.eval_every:
         raise ValueError(
             f"sweep: total_steps {total} is not a multiple of eval_every "
