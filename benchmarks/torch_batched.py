@@ -50,12 +50,12 @@ The benchmark (one thread each: threadpoolctl for numpy's BLAS,
 
 ``--compile`` adds ``torch.compile`` of the step's forward (losses; the
 backward through AOTAutograd) with ``Adam(fused=True)`` (foreach where the
-build has no fused Adam), checked like the
-others.  It works offline (Inductor needs a C++ compiler): the first
-compilation took about 40 s of wall time on this shared 2-core machine,
-later runs reuse Inductor's on-disk cache (about 2 s).  It was slower than
-the eager fused variant here (about 0.85x), so it is opt-in; where it fails
-to compile it is skipped with a message.
+build has no fused Adam), checked like the others.  It works offline
+(Inductor needs a C++ compiler): the first compilation took about 40 s of
+wall time on this shared 2-core machine, later runs reuse Inductor's
+on-disk cache (about 2 s).  It was slower than the eager fused variant here
+(about 0.85x), so it is opt-in; where it fails to compile it is skipped
+with a message.
 """
 
 from __future__ import annotations
