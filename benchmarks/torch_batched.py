@@ -61,7 +61,7 @@ with a message.
 from __future__ import annotations
 
 import argparse
-import json
+import importlib.util
 import math
 import statistics
 import sys
@@ -80,23 +80,22 @@ HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 # ------------------------------------------------------------------ trace I/O
-def read_trace(stem: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
-    """The manifest ``STEM.json`` and the tensors ``STEM.npz`` of a reference trace."""
-    stem = Path(stem)
-    stem = stem.with_suffix("") if stem.suffix in (".npz", ".json") else stem
-    with open(f"{stem}.json", encoding="utf-8") as f:
-        manifest = json.load(f)
-    if manifest["format"] != "vm3ac-golden" or not manifest["format_version"].startswith("1."):
-        raise ValueError(f"{stem}.json: not a vm3ac-golden 1.x trace")
-    with np.load(f"{stem}.npz", allow_pickle=False) as data:
-        arrays = {k: data[k] for k in data.files}
-    return manifest, arrays
+# Reading a trace is the example port's code (examples/torch_port/port.py), loaded by
+# path: both PyTorch implementations read the reference's inputs the same way, and
+# neither imports vm3ac_ref.
+PORT_PATH = Path(__file__).resolve().parents[1] / "examples" / "torch_port" / "port.py"
 
 
-def update_prefixes(manifest: dict) -> list[str]:
-    """``update/<k>/`` for every gradient step of the trace, in order."""
-    steps = sorted({e["step"] for e in manifest["tensors"] if e["name"].startswith("update/")})
-    return [f"update/{k}/" for k in steps]
+def _load_port():
+    spec = importlib.util.spec_from_file_location("torch_port", PORT_PATH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_PORT = _load_port()
+read_trace = _PORT.read_reference  # (manifest, {name: array}) of a trace stem
+update_prefixes = _PORT.update_prefixes  # ["update/0/", ...] in step order
 
 
 # ------------------------------------------------------------------ helpers
