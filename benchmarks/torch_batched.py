@@ -112,18 +112,9 @@ def mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor, out_ta
     return torch.tanh(h) if out_tanh else h
 
 
-def log1m_tanh_sq(u: torch.Tensor, shortcut: bool = False) -> torch.Tensor:
-    """``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``; or the inexact shortcut."""
-    if shortcut:
-        return torch.log(1.0 - torch.tanh(u) ** 2 + 1e-6)
-    return 2.0 * (math.log(2.0) - u - torch.nn.functional.softplus(-2.0 * u))
-
-
-def gauss_log_q(target: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
-    """``log N(target; mean, sigma^2 I)``, full density (D-06), summed over the last axis."""
-    d = target.shape[-1]
-    sq = ((target - mean) ** 2).sum(-1)
-    return -sq / (2.0 * sigma**2) - 0.5 * d * math.log(2.0 * math.pi * sigma**2)
+# The two densities' stable forms are the port's, elementwise and shape-agnostic.
+log1m_tanh_sq = _PORT.log1m_tanh_sq  # (u, shortcut) -> log(1 - tanh(u)^2)
+gauss_log_q = _PORT.gauss_log_q  # (target, mean, sigma) -> log N(target; mean, sigma^2 I)
 
 
 def pair_indices(n_agents: int) -> tuple[torch.Tensor, torch.Tensor]:
