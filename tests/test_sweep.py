@@ -204,7 +204,15 @@ def finished(tmp_path_factory):
 
 @pytest.mark.parametrize(
     ("name", "n_runs", "n_duplicates"),
-    [("fig3", 105, 0), ("fig3-20k", 69, 0), ("fig4", 15, 3), ("appF", 24, 0), ("smoke", 4, 0)],
+    [
+        ("fig3", 105, 0),
+        ("fig3-20k", 72, 0),
+        ("fig4", 15, 3),
+        ("appF", 24, 0),
+        ("fig4-20k", 15, 0),
+        ("appF-20k", 15, 0),
+        ("smoke", 4, 0),
+    ],
 )
 def test_the_experiment_specs_expand_to_their_grids(name, n_runs, n_duplicates):
     s = sweep_spec.load_spec(EXPERIMENTS / f"{name}.toml")
