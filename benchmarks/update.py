@@ -14,14 +14,15 @@ networks (two hidden layers of 128, Appendix E), with ONE BLAS thread
   products of the same dtype, timed in the same run, interleaved with the steps;
 * ``fraction`` = (MFLOP / step time) / ref rate -- the share of the machine's
   matmul rate the whole step achieves;
-* ``replay``: the same products replayed alone on contiguous operands, i.e. the
-  best the step could do if everything but the products were free;
-  ``adam``: the two Adam steps alone.  Together they say what limits it;
-* ``bound`` = (MFLOP / (replay + adam)) / ref rate: the fraction the step would
-  reach if everything but its products and its Adam steps took no time -- an
-  estimate of the ceiling of this NumPy design (the products cannot run faster
-  than the BLAS runs them on these shapes, and Adam is fourteen passes over the
-  parameters in any NumPy formulation of its formula).
+* ``products``: the CPU time of the step's own products inside the step
+  (``np.matmul`` timed call by call during separate runs of the step, median
+  over steps); ``adam``: the two Adam steps alone.  Together they say what
+  limits it;
+* ``bound`` = (MFLOP / (products + adam)) / ref rate: the fraction the step would
+  reach if everything but its products and its Adam steps took no time.  (An
+  earlier version replayed the products alone on fresh operands: that replay
+  ran about 35% slower than the same products inside the step, whose operands
+  the step has just written, so it understated the bound.)
 
     python benchmarks/update.py [--envs cn3 mw3] [--repeats 40] [--batch 128]
                                 [--allocator both|default|tuned]
@@ -121,13 +122,26 @@ def median_seconds(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def _replay_seconds(record, dtype: str, repeats: int) -> float:
-    """Median time of the step's products alone, contiguous operands, preallocated outputs."""
-    ops = []
-    for shape_a, shape_b, _ in record:
-        a, b = np.ones(shape_a, dtype), np.ones(shape_b, dtype)
-        ops.append((a, b, np.matmul(a, b)))
-    return median_seconds(lambda: [np.matmul(a, b, out=out) for a, b, out in ops], repeats)
+def _in_step_product_seconds(step, repeats: int) -> float:
+    """Median over ``repeats`` steps of the CPU time spent in ``np.matmul`` inside ``step()``."""
+    original, spent = np.matmul, [0.0]
+
+    def timed(a, b, *args, **kwargs):
+        start = CLOCK()
+        out = original(a, b, *args, **kwargs)
+        spent[0] += CLOCK() - start
+        return out
+
+    per_step = []
+    np.matmul = timed
+    try:
+        for _ in range(repeats):
+            spent[0] = 0.0
+            step()
+            per_step.append(spent[0])
+    finally:
+        np.matmul = original
+    return statistics.median(per_step)
 
 
 def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
@@ -163,10 +177,11 @@ def measure(name: str, dtype: str, batch: int, repeats: int) -> dict:
         "mflop": flops / 1e6,
         "ref": ref_rate / 1e9,
         "fraction": flops / t_step / ref_rate,
-        "replay_ms": 1e3 * _replay_seconds(record, dtype, repeats),
+        "products_ms": 1e3
+        * _in_step_product_seconds(lambda: update_step(state, data, noise, cfg, dims), repeats),
         "adam_ms": 1e3 * median_seconds(both_adams, repeats),
     }
-    row["bound"] = flops / (1e-3 * (row["replay_ms"] + row["adam_ms"])) / ref_rate
+    row["bound"] = flops / (1e-3 * (row["products_ms"] + row["adam_ms"])) / ref_rate
     return row
 
 
@@ -175,7 +190,7 @@ def format_row(r: dict, alloc: str) -> str:
     d = r["dims"]
     numbers = (
         f"{r['env']:5} {r['dtype']:8} {alloc:7} {r['ups']:9.1f} {r['ms']:6.2f} {r['mflop']:6.1f} "
-        f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['replay_ms']:9.2f} {r['adam_ms']:7.2f} "
+        f"{r['ref']:8.1f} {r['fraction']:8.2f} {r['products_ms']:11.2f} {r['adam_ms']:7.2f} "
         f"{r['bound']:5.2f}"
     )
     return f"{numbers}  ({d.n_agents}, {d.obs_dim}, {d.act_dim}, {d.x_dim}) from {r['source']}"
@@ -201,7 +216,7 @@ def main(argv=None) -> None:
     if not args.no_header:
         print(
             f"{'env':5} {'dtype':8} {'alloc':7} {'updates/s':>9} {'ms':>6} {'MFLOP':>6} "
-            f"{'ref GF/s':>8} {'fraction':>8} {'replay ms':>9} {'adam ms':>7} {'bound':>5}  "
+            f"{'ref GF/s':>8} {'fraction':>8} {'products ms':>11} {'adam ms':>7} {'bound':>5}  "
             "dims (N, O, A, X)"
         )
     with threadpool_limits(1):
