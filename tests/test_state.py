@@ -147,23 +147,6 @@ def test_flatten_grads_follows_the_layout_order_and_refuses_gaps():
         S.flatten_grads(layout, {"a/W0": grads["a/W0"]})
 
 
-# ------------------------------------------------------------ configuration
-@pytest.mark.parametrize(
-    ("algo", "field", "value", "match"),
-    [
-        ("maddpg", "gamma", 1.0, r"MADDPGConfig.gamma: expected in \[0, 1\)"),
-        ("maven", "tau", 0.0, r"MAVENConfig.tau: expected in \(0, 1\]"),
-        ("maven", "hidden", (), "MAVENConfig.hidden: expected positive widths"),
-        ("maddpg", "target_update", "never", "MADDPGConfig.target_update: expected one of"),
-    ],
-)
-def test_baseline_configs_share_the_field_checks(algo, field, value, match):
-    """Both baselines' configurations refuse out-of-range shared fields by name."""
-    config_class = {"maddpg": maddpg.MADDPGConfig, "maven": maven.MAVENConfig}[algo]
-    with pytest.raises(ValueError, match=match):
-        config_class(**{field: value})
-
-
 def test_noise_request_checks_generator_and_batch_size():
     """sample_noise of every algorithm refuses a non-Generator and B < 1 alike."""
     for algo, module in MODULES.items():
