@@ -206,7 +206,7 @@ def finished(tmp_path_factory):
     ("name", "n_runs", "n_duplicates"),
     [
         ("fig3", 105, 0),
-        ("fig3-20k", 72, 0),
+        ("fig3-20k", 84, 0),
         ("fig4", 15, 3),
         ("appF", 24, 0),
         ("fig4-20k", 15, 0),
