@@ -161,11 +161,14 @@ def exact_conditional(policy: LatentPolicy, j: int, i: int) -> np.ndarray:
     """``p(a^j|a^i,s) = p_s(a^i,a^j) / pi_bar^i(a^i|s)`` (the q-step, derivations 3.4);
     ``(S, A_i, A_j)``.
 
-    Where ``pi_bar^i(a^i | s) = 0`` the conditional is undefined and set to the
-    marginal ``pi_bar^j(. | s)`` (D-22): then ``Z = 1`` always gives the product.
+    The denominator is each row's own sum ``sum_{a^j} p_s(a^i, a^j)``, which
+    equals ``pi_bar^i(a^i | s)`` in exact arithmetic and keeps every row a
+    distribution to rounding even where ``pi_bar^i`` is subnormal (D-22).
+    Where it is 0 the conditional is undefined and set to the marginal
+    ``pi_bar^j(. | s)`` (D-22): then ``Z = 1`` always gives the product.
     """
     p = pair_joint(policy, i, j)  # (S, A_i, A_j)
-    m_i = marginal_policy(policy, i)[:, :, None]  # (S, A_i, 1)
+    m_i = p.sum(axis=-1, keepdims=True)  # (S, A_i, 1) = pi_bar^i(a^i | s)
     m_j = np.broadcast_to(marginal_policy(policy, j)[:, None, :], p.shape)  # (S, A_i, A_j)
     out = np.array(m_j)  # (S, A_i, A_j)
     np.divide(p, m_i, out=out, where=np.broadcast_to(m_i > 0.0, p.shape))

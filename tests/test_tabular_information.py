@@ -7,6 +7,7 @@ loops over states and latents.
 from __future__ import annotations
 
 import itertools
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -134,6 +135,37 @@ def test_exact_conditional_matches_a_loop_and_uses_the_marginal_off_support():
     other = np.array([[[0.3, 0.7]]])
     det = LatentPolicy((table, other), np.ones(1))
     assert np.allclose(ti.exact_conditional(det, 1, 0)[0, 1], [0.3, 0.7], atol=EXACT)
+
+
+def test_exact_conditional_rows_stay_distributions_where_the_marginal_is_subnormal():
+    """D-22: agent 0 plays action 1 with subnormal probability (as after many improvement
+    steps). Dividing by the separately computed marginal leaves the row 0.4% off 1 (what
+    the tables' own check refuses); dividing by the row's own sum keeps it a distribution.
+    Its entries are only as accurate as subnormal products allow (a few bits), against
+    exact rational arithmetic over z; such a row carries no weight in any expectation."""
+    t0 = np.array([[[1.0, 3.19e-321], [1.0, 2.03e-321], [1.0, 2.367e-321]]])  # (S, Z, A_0)
+    t1 = np.array(
+        [
+            [
+                [0.15389621201875275, 0.1700101384805905, 0.6760936495006568],
+                [0.42248876160704696, 0.18990029222720908, 0.387610946165744],
+                [0.38712634476309987, 0.2560535592686858, 0.3568200959682144],
+            ]
+        ]
+    )  # (S, Z, A_1)
+    prior = np.array([0.37570908591283453, 0.5798894663156073, 0.04440144777155811])
+    policy = LatentPolicy((t0, t1 / t1.sum(axis=-1, keepdims=True)), prior / prior.sum())
+    old = pair_joint(policy, 0, 1)[0, 1] / marginal_policy(policy, 0)[0, 1]
+    assert abs(old.sum() - 1.0) > 1e-3  # the failure the row-sum denominator removes
+    row = ti.exact_conditional(policy, 1, 0)[0, 1]  # q(a^1 | a^0 = 1), (A_1,)
+    assert abs(row.sum() - 1.0) < 1e-12
+    w = [
+        Fraction(float(p)) * Fraction(float(t))
+        for p, t in zip(prior / prior.sum(), t0[0, :, 1], strict=True)
+    ]
+    t1n = t1[0] / t1[0].sum(axis=-1, keepdims=True)
+    exact = [sum(w[z] * Fraction(float(t1n[z, b])) for z in range(3)) / sum(w) for b in range(3)]
+    np.testing.assert_allclose(row, [float(x) for x in exact], rtol=0, atol=1e-2)
 
 
 def test_exact_q_makes_every_one_sided_bound_tight():
