@@ -53,9 +53,11 @@ def _load():
 
 
 tb = _load()
-ADAM = {"foreach=False": {"foreach": False}, "foreach=True": {"foreach": True}}
-if tb.fused_adam_available() is None:
-    ADAM["fused=True"] = {"fused": True}
+ADAM = {
+    "foreach=False": {"foreach": False},
+    "foreach=True": {"foreach": True},
+    "fused=True": {"fused": True},
+}
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -85,6 +87,8 @@ def _compare(ref, bugs=(), **adam):
 
 @pytest.mark.parametrize("variant", sorted(ADAM))
 def test_batched_step_matches_the_reference(ref, variant):
+    if "fused" in ADAM[variant] and (why := tb.fused_adam_available()) is not None:
+        pytest.skip(f"this torch build has no fused CPU Adam: {why}")
     cmp = _compare(ref, **ADAM[variant])
     assert cmp.exit_status == golden.EXIT_OK, golden.format_report(cmp)
     assert len(cmp.checks) == len(golden.read_manifest(ref)["tensors"])
