@@ -128,8 +128,11 @@ def test_check_q_refuses_mismatched_tables_and_other_objects():
 def test_exact_conditional_matches_a_loop_and_uses_the_marginal_off_support():
     policy = _policy()
     for j, i in [(1, 0), (0, 2)]:
-        p = pair_joint(policy, i, j)
-        loop = p / p.sum(axis=2, keepdims=True)
+        ti_, tj, prior = policy.tables[i], policy.tables[j], policy.prior
+        loop = np.zeros((policy.n_states, ti_.shape[-1], tj.shape[-1]))
+        for s, a, b in itertools.product(*map(range, loop.shape)):  # Bayes over z, by hand
+            joint = sum(prior[z] * ti_[s, z, a] * tj[s, z, b] for z in range(len(prior)))
+            loop[s, a, b] = joint / sum(prior[z] * ti_[s, z, a] for z in range(len(prior)))
         assert np.allclose(ti.exact_conditional(policy, j, i), loop, atol=EXACT, rtol=0)
     table = np.array([[[1.0, 0.0]]])  # agent 0 never plays action 1 (decision D-22)
     other = np.array([[[0.3, 0.7]]])
