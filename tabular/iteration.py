@@ -108,6 +108,7 @@ def modified_policy_iteration(
             new, q = improve_agent(
                 game, policy, q, i, big_q[i], objective, solver=solver, **options
             )
+            # D-28: the sweep's move is the largest of every agent's, not the last agent's
             moved, policy = max(moved, policy_distance(policy, new)), new
             big_q = _record(game, policy, q, objective, out)
             out["agents"].append(i)

@@ -6,6 +6,8 @@ evaluation functions, and the sequence of steps is replayed by hand.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -18,6 +20,8 @@ from tabular.policies import random_policy
 
 # Recomputed solves of size S = 2: rounding ~1e-15 * scale.
 EXACT = 1e-12
+# The stopping tolerance of the one-mover games below (the default of modified_policy_iteration).
+TOL = 1e-10
 
 
 def _setup(seed=0, n_latents=2):
@@ -64,6 +68,40 @@ def test_iteration_stops_at_the_tolerance_and_is_deterministic():
     last = a.policies[-1]
     again = modified_policy_iteration(game, last, a.qs[-1], o, tol=1e-10, max_sweeps=1)
     assert again.converged and again.n_sweeps == 1
+
+
+def _moves(history) -> np.ndarray:
+    """Every step's sup-norm policy move ``(T,)``, from the recorded policies by hand."""
+    return np.array(
+        [
+            max(np.max(np.abs(a - b)) for a, b in zip(p.tables, n.tables, strict=True))
+            for p, n in itertools.pairwise(history.policies)
+        ]
+    )
+
+
+@pytest.mark.parametrize(("mover", "seed"), [(0, 10), (1, 3)])
+def test_stopping_rule_looks_at_every_agents_move_of_the_sweep(mover, seed):
+    """Only agent ``mover`` has more than one action, so it is the only one that ever moves.
+
+    With agent 0 the mover, a rule that reads only the last agent's move
+    would stop after the first sweep; with agent 1, one that reads only the
+    first agent's.  The sweep before the last moved by less than 5 tol (the
+    seeds are chosen so), so a rule with a looser threshold stops early too.
+    """
+    n_actions = tuple(3 if k == mover else 1 for k in range(2))
+    rng = np.random.default_rng(seed)
+    game = random_game(rng, 2, n_actions, 0.7, 0.5)
+    policy, q = random_policy(rng, 2, n_actions, 1), random_q(rng, 2, n_actions)
+    o = Objective(1.0)
+    h = modified_policy_iteration(game, policy, q, o, tol=TOL, max_sweeps=50)
+    per_sweep = _moves(h).reshape(h.n_sweeps, 2)  # (sweeps, N)
+    assert np.all(per_sweep[:, 1 - mover] == 0.0)  # one action: the table is 1 everywhere
+    assert h.converged and h.n_sweeps >= 3
+    assert np.all(per_sweep[:-1, mover] > TOL) and per_sweep[-1, mover] <= TOL
+    assert per_sweep[-2, mover] < 5 * TOL  # just above tol: the rule is sharp
+    short = modified_policy_iteration(game, policy, q, o, tol=TOL, max_sweeps=h.n_sweeps - 1)
+    assert not short.converged and short.n_sweeps == h.n_sweeps - 1
 
 
 def test_iteration_refuses_bad_arguments():
