@@ -30,7 +30,19 @@ The policies, every one a map from the observations ``o (N, O)`` to actions
   * multi-walker: each walker runs, on its own observation and without
     regard to the package or its neighbours, the hand-written gait of
     gymnasium's ``BipedalWalkerHeuristics`` (a three-state machine of PD
-    targets on hips and knees), vectorized over walkers.
+    targets on hips and knees), vectorized over walkers;
+  * the coordination games (``vm3ac_ref.envs.coordination``): the optimum.
+
+The coordination games have four more references (:data:`COORDINATION_POLICIES`,
+D-271), constant joint actions read from the game's ``CoordinationSpec`` (optimum 0 the best):
+
+- ``optimum``: every agent plays its part of optimum 0 (the same as ``script``);
+- ``competing``: optimum 1, the competing equilibrium (the other side or goal where
+  the game is symmetric; the wide basin's optimum in the relative-overgeneralization game);
+- ``miscoordination``: agent 0 plays its part of optimum 0, the others of optimum 1;
+- ``independent``: at every episode start each agent picks optimum 0's or optimum
+  1's part with probability 1/2 on its own and keeps it (what independent sampling of
+  the two, or an independent per-agent latent, does).
 """
 
 from __future__ import annotations
@@ -50,6 +62,8 @@ if TYPE_CHECKING:  # imported when a script is made: the CLI starts without the 
     from vm3ac_ref.envs.predator_prey import PredatorPreyEnv
 
 POLICIES = ("random", "zero", "script")
+#: The references of the coordination games only (module docstring).
+COORDINATION_POLICIES = ("optimum", "competing", "miscoordination", "independent")
 # PD gains of the particle scripts (force per unit distance / per unit velocity), and the
 # navigation script's repulsion: agents closer than SAFE_DISTANCE (centres; they collide
 # below 2 * 0.15) push apart with K_REPEL per unit of the shortfall.  Chosen on a coarse grid
@@ -244,8 +258,65 @@ class MultiwalkerScript:
         return np.clip(0.5 * a, -1.0, 1.0)  # (N, 4)
 
 
+class ConstantPolicy:
+    """Play the joint action ``joint (N, A)`` at every step (a coordination game's reference)."""
+
+    def __init__(self, joint: np.ndarray):
+        self.joint = np.array(joint, dtype=np.float64)  # (N, A)
+
+    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
+        """Nothing to remember."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """``(N, A)``: the constant joint action."""
+        return self.joint.copy()
+
+
+class IndependentChoicePolicy(ConstantPolicy):
+    """Each agent picks one of ``choices (K, N, A)`` uniformly at every episode start, alone."""
+
+    def __init__(self, choices: np.ndarray, rng: np.random.Generator):
+        self.choices = np.array(choices, dtype=np.float64)  # (K, N, A)
+        self.rng = rng
+        super().__init__(self.choices[0])
+
+    def reset(self, obs: np.ndarray, x: np.ndarray) -> None:
+        """Draw every agent's choice ``(N,)`` and keep it for the episode."""
+        k, n = self.choices.shape[:2]
+        pick = self.rng.integers(0, k, size=n)  # (N,)
+        self.joint = self.choices[pick, np.arange(n)]  # (N, A)
+
+
+class OptimumScript(ConstantPolicy):
+    """The ``script`` of a coordination game: optimum 0 of its ``CoordinationSpec``."""
+
+    def __init__(self, env):
+        super().__init__(env.coordination_spec().optima[0])
+
+
+def coordination_policy(name: str, env, rng: np.random.Generator):
+    """Reference ``name`` of :data:`COORDINATION_POLICIES` for the ArrayEnv ``env``."""
+    from vm3ac_ref.envs.registry import coordination_spec
+
+    spec = coordination_spec(env)
+    if spec is None:
+        raise ValueError(
+            f"policy {name!r}: only for the coordination games (coordination-n2, overgen-n2, "
+            f"meeting-n2, ...), not for {type(env.env).__name__}"
+        )
+    optima = spec.optima  # (K, N, A)
+    if name == "optimum":
+        return ConstantPolicy(optima[0])
+    if name == "competing":
+        return ConstantPolicy(optima[1])
+    if name == "miscoordination":
+        return ConstantPolicy(np.concatenate([optima[0, :1], optima[1, 1:]]))  # (N, A)
+    return IndependentChoicePolicy(optima[:2], rng)
+
+
 def scripts() -> tuple:
     """``(environment class, its script)`` pairs (imported here: the CLI starts without them)."""
+    from vm3ac_ref.envs.coordination import RepeatedGameEnv
     from vm3ac_ref.envs.multiwalker import MultiwalkerEnv
     from vm3ac_ref.envs.navigation import NavigationEnv
     from vm3ac_ref.envs.predator_prey import PredatorPreyEnv
@@ -254,6 +325,7 @@ def scripts() -> tuple:
         (NavigationEnv, NavigationScript),
         (PredatorPreyEnv, PredatorPreyScript),
         (MultiwalkerEnv, MultiwalkerScript),
+        (RepeatedGameEnv, OptimumScript),
     )
 
 
@@ -263,6 +335,8 @@ def make_policy(name: str, env, rng: np.random.Generator):
         return ZeroPolicy(env.n_agents, env.act_dim)
     if name == "random":
         return RandomPolicy(env.n_agents, env.act_dim, rng)
+    if name in COORDINATION_POLICIES:
+        return coordination_policy(name, env, rng)
     if name != "script":
         raise ValueError(f"policy: expected one of {POLICIES}, got {name!r}")
     for kind, script in scripts():
@@ -344,7 +418,12 @@ def add_subparser(sub) -> None:
     b = sub.add_parser("baseline", help="returns of scripted reference policies")
     b.add_argument("--env", required=True, help="environment (cn3, pp2, ..., or a registry name)")
     b.add_argument(
-        "--policy", nargs="+", choices=POLICIES, default=list(POLICIES), help="default: all three"
+        "--policy",
+        nargs="+",
+        choices=POLICIES + COORDINATION_POLICIES,
+        default=list(POLICIES),
+        help="default: random zero script; the coordination games also have "
+        + " ".join(COORDINATION_POLICIES),
     )
     b.add_argument("--episodes", type=int, default=10, help="episodes (default 10)")
     b.add_argument("--seed", type=int, default=0, help="root seed whose evaluation starts to use")

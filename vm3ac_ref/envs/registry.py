@@ -5,6 +5,12 @@ Names accepted by :func:`make_parallel_env` and :func:`make_array_env` (D-58):
 - a registry name: ``navigation``, ``navigation-n3``, ``predator-prey``,
   ``predator-prey-n2-c2``, ``predator-prey-n3-c1``, ``predator-prey-n4-c2``,
   ``multiwalker``, ``multiwalker-n2``, ``multiwalker-n3``, ``multiwalker-n4``;
+  the coordination games of :mod:`vm3ac_ref.envs.coordination` (issue 22):
+  ``coordination-n2``, ``coordination-n3`` (pick a side together, one step),
+  ``coordination-n2-t10``, ``coordination-n3-t10`` (the same repeated T = 10 steps),
+  ``overgen-n2``, ``overgen-n3`` (relative overgeneralization, one step),
+  ``meeting-n2`` (meet at one of two goals, 2-D actions, one step);
+  :func:`coordination_spec` gives their optima, tolerances and discretisation;
 - a short name of the paper's settings (:data:`PAPER_ENVS`): ``cn3``, ``pp2``,
   ``pp3``, ``pp4``, ``mw2``, ``mw3``, ``mw4``;
 - ``"module:attr"``: an importable ParallelEnv factory (a callable, or a module
@@ -27,6 +33,7 @@ from types import ModuleType
 import pettingzoo
 from pettingzoo import ParallelEnv
 
+from vm3ac_ref.coordination import CoordinationSpec
 from vm3ac_ref.envs.adapter import ArrayEnv
 
 #: The paper's settings by short name -> registry name (Appendix D).
@@ -43,6 +50,7 @@ PAPER_ENVS: dict[str, str] = {
 _NAV = "vm3ac_ref.envs.navigation"
 _PP = "vm3ac_ref.envs.predator_prey"
 _MW = "vm3ac_ref.envs.multiwalker"
+_CO = "vm3ac_ref.envs.coordination"
 
 #: Registry name -> (module of the environment, preset keyword arguments).
 REGISTRY: dict[str, tuple[str, dict]] = {
@@ -56,6 +64,13 @@ REGISTRY: dict[str, tuple[str, dict]] = {
     "multiwalker-n2": (_MW, {"n_walkers": 2, "max_cycles": 500}),
     "multiwalker-n3": (_MW, {"n_walkers": 3, "max_cycles": 500}),
     "multiwalker-n4": (_MW, {"n_walkers": 4, "max_cycles": 500}),
+    "coordination-n2": (_CO, {"game": "coordination", "n_agents": 2, "max_cycles": 1}),
+    "coordination-n3": (_CO, {"game": "coordination", "n_agents": 3, "max_cycles": 1}),
+    "coordination-n2-t10": (_CO, {"game": "coordination", "n_agents": 2, "max_cycles": 10}),
+    "coordination-n3-t10": (_CO, {"game": "coordination", "n_agents": 3, "max_cycles": 10}),
+    "overgen-n2": (_CO, {"game": "overgen", "n_agents": 2, "max_cycles": 1}),
+    "overgen-n3": (_CO, {"game": "overgen", "n_agents": 3, "max_cycles": 1}),
+    "meeting-n2": (_CO, {"game": "meeting", "n_agents": 2, "max_cycles": 1}),
 }
 
 #: Namespace of our environments in PettingZoo's registry.
@@ -101,6 +116,39 @@ def make_parallel_env(name: str, **kwargs) -> ParallelEnv:
 def make_array_env(name: str, centralized: str = "auto", **kwargs) -> ArrayEnv:
     """:func:`make_parallel_env`, wrapped in an :class:`ArrayEnv` (x from ``centralized``)."""
     return ArrayEnv(make_parallel_env(name, **kwargs), centralized=centralized)
+
+
+def coordination_spec(name_or_env, **kwargs) -> CoordinationSpec | None:
+    """The :class:`~vm3ac_ref.coordination.CoordinationSpec` of a coordination game, else None.
+
+    Parameters
+    ----------
+    name_or_env : str, ArrayEnv or pettingzoo.ParallelEnv
+        A name as for :func:`make_parallel_env` (a registry name of
+        :mod:`vm3ac_ref.envs.coordination` is resolved without side effects; the paper's
+        environments give None without being built), or a built environment.
+    **kwargs
+        With a name: the environment's keyword arguments (e.g. a run's ``env_kwargs``),
+        which can change the game (``n_agents``, ``max_cycles``, ``sharpness``, ...).
+
+    Raises
+    ------
+    ValueError
+        On an unknown name, or keyword arguments given with a built environment.
+    """
+    from vm3ac_ref.envs.coordination import RepeatedGameEnv
+
+    if isinstance(name_or_env, str):
+        registry_name = PAPER_ENVS.get(name_or_env, name_or_env)
+        if registry_name in REGISTRY and REGISTRY[registry_name][0] != _CO:
+            return None
+        env = make_parallel_env(name_or_env, **kwargs)
+    elif kwargs:
+        raise ValueError(f"coordination_spec: keyword arguments {sorted(kwargs)} need a name")
+    else:
+        env = name_or_env.env if isinstance(name_or_env, ArrayEnv) else name_or_env
+    env = getattr(env, "unwrapped", env)
+    return env.coordination_spec() if isinstance(env, RepeatedGameEnv) else None
 
 
 def _import_factory(spec: str):
