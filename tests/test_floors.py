@@ -36,7 +36,13 @@ NUMERICAL = {
     "vm3ac_ref.flat",
     "vm3ac_ref._checks",
 }
-LEAVES = ("vm3ac_ref.config", "vm3ac_ref.io", "vm3ac_ref.records", "vm3ac_ref.seeding")
+LEAVES = (
+    "vm3ac_ref.config",
+    "vm3ac_ref.io",
+    "vm3ac_ref.records",
+    "vm3ac_ref.seeding",
+    "vm3ac_ref.coordination",  # the coordination metrics: numpy/scipy only (issue 22)
+)
 ALGORITHM_MODULES = ("vm3ac_ref.update", "vm3ac_ref.maddpg", "vm3ac_ref.maven")
 PORTER = {"vm3ac_ref.golden.format", "vm3ac_ref.golden.compare"}
 PORTER_MAY_IMPORT = PORTER | {"vm3ac_ref.io"}
