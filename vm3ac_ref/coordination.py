@@ -65,7 +65,9 @@ class CoordinationSpec:
         ``"coordination"``, ``"overgen"`` or ``"meeting"``.
     n_agents, act_dim, horizon : int
         N, A and T (steps per episode; a return is T times a per-step reward at a
-        constant joint action, D-92).
+        constant joint action, D-92).  With T > 1 the optima are those of every step
+        (the game is the same at each), so :meth:`outcome` applies to any step's joint
+        action; which step's actions an evaluation classifies (e.g. the last) is its choice.
     optima : ndarray, shape (K, N, A)
         The named optima as joint actions, the best first (index 0).
     optimum_names : tuple of str, length K
