@@ -43,6 +43,7 @@ import numpy as np
 from vm3ac_ref._checks import NonFiniteError
 from vm3ac_ref.algorithms import NO_LATENT, algorithm_for
 from vm3ac_ref.batch import Dims
+from vm3ac_ref.coordination import CoordinationSpec, coordination_summary
 from vm3ac_ref.flat import FlatParams
 from vm3ac_ref.guard import guard_error, raise_if_nonfinite
 from vm3ac_ref.seeding import ENV_SEED_HIGH, ExecutionSeeds
@@ -121,10 +122,15 @@ class DecentralizedAgents:
 
 @dataclass(frozen=True)
 class EvalResult:
-    """Returns and lengths of the M episodes of one evaluation, ``(M,)`` each."""
+    """Returns and lengths of the M episodes of one evaluation, ``(M,)`` each.
+
+    ``final_actions (M, N, A)`` holds every episode's last joint action (what
+    the coordination games' outcomes are read from, docs/coordination.md).
+    """
 
     returns: np.ndarray
     lengths: np.ndarray
+    final_actions: np.ndarray | None = None
 
     @property
     def mean(self) -> float:
@@ -144,8 +150,10 @@ def run_episode(
     seed: int,
     mean: bool,
     where: str = "in an evaluation episode",
-) -> tuple[float, int]:
-    """One episode of decentralized execution from ``env.reset(seed)``: ``(return, length)``.
+) -> tuple[float, int, np.ndarray]:
+    """One episode of decentralized execution from ``env.reset(seed)``: ``(return, length, a_T)``.
+
+    ``a_T (N, A)`` is the episode's last joint action.
 
     ``params`` holds the state's buffers (``params["actor"]`` acts).  The
     return is ``sum_t mean_i r^i_t`` (D-92).  A NaN or inf in what the
@@ -156,7 +164,7 @@ def run_episode(
     try:
         obs, x0 = env.reset(seed=int(seed))
         agents.start_episode(params, x0)
-        total, t, done = 0.0, 0, False
+        total, t, done, action = 0.0, 0, False, None
         while not done:
             action = agents.act(params["actor"], obs, mean)  # (N, A)
             raise_if_nonfinite(action, "evaluation action", where, env.agents)
@@ -167,7 +175,7 @@ def run_episode(
             obs, done = res.obs, bool(res.terminated or res.truncated)
     except NonFiniteError as e:  # the adapter's or the policy's input check
         raise guard_error(e, where, env.agents, "evaluation policy output") from None
-    return total, t
+    return total, t, action
 
 
 def evaluate_policy(
@@ -203,9 +211,10 @@ def evaluate_policy(
         run_episode(env, agents, buffers, s, mean, f"in episode {k + 1} of {M} ({eval_action})")
         for k, s in enumerate(env_seeds)
     ]
-    returns = np.array([r for r, _ in out], dtype=np.float64)  # (M,)
-    lengths = np.array([t for _, t in out], dtype=np.int64)  # (M,)
-    return EvalResult(returns=returns, lengths=lengths)
+    returns = np.array([r for r, _, _ in out], dtype=np.float64)  # (M,)
+    lengths = np.array([t for _, t, _ in out], dtype=np.int64)  # (M,)
+    final = np.stack([a for _, _, a in out]).astype(np.float64)  # (M, N, A)
+    return EvalResult(returns=returns, lengths=lengths, final_actions=final)
 
 
 def evaluate_actions(
@@ -236,3 +245,65 @@ def evaluate_actions(
             env, actor, cfg, dims, seeds, episodes, exec_z, action, params=params
         )
     return out
+
+
+# ------------------------------------------------------------ measured coordination
+#: The executions under which coordination is measured (docs/coordination.md 3):
+#: (exec_z, eval_action), the latent z = 0 (Algorithm 1) or shared (Sec. 4.2), with the
+#: sampled action or the mean action (the policy's mode for each latent).
+COORDINATION_EXECUTIONS = (
+    ("zero", "sample"),
+    ("shared_seed", "sample"),
+    ("zero", "mean"),
+    ("shared_seed", "mean"),
+)
+
+
+def _summary_keys(spec: CoordinationSpec) -> list[str]:
+    """The keys of ``coordination_summary`` in column order."""
+    keys = [*(f"outcome_{k}" for k in range(spec.n_optima)), "outcome_none"]
+    return [*keys, "mi_plugin", "mi_miller_madow"]
+
+
+def coordination_columns(spec: CoordinationSpec) -> tuple[str, ...]:
+    """The evals.csv columns a coordination game adds (docs/coordination.md 3, D-280).
+
+    For each execution ``(mode, action)`` of :data:`COORDINATION_EXECUTIONS`
+    (prefix ``coord_<mode>_<action>_``): ``outcome_<k>`` the fraction of episodes
+    whose last joint action is at optimum k (``spec.optimum_names[k]``, the best
+    first), ``outcome_none``, ``mi_plugin`` and ``mi_miller_madow`` (nats, the mean
+    over agent pairs of the discretised actions), ``return``; then
+    ``coord_mean_a<i>_<d>``, the deterministic joint action (mean action, z = 0)
+    at the end of an episode.
+    """
+    keys = [*_summary_keys(spec), "return"]
+    prefixes = [f"coord_{mode}_{action}" for mode, action in COORDINATION_EXECUTIONS]
+    cols = [f"{prefix}_{key}" for prefix in prefixes for key in keys]
+    cols += [f"coord_mean_a{i}_{d}" for i in range(spec.n_agents) for d in range(spec.act_dim)]
+    return tuple(cols)
+
+
+def coordination_values(
+    env,
+    actor: FlatParams,
+    cfg,
+    dims: Dims,
+    seeds: ExecutionSeeds,
+    episodes: int,
+    spec: CoordinationSpec,
+    params: Mapping[str, FlatParams] | None = None,
+) -> list[float]:
+    """The values of :func:`coordination_columns`, in that order (D-280).
+
+    Each execution is :func:`evaluate_policy` from the same ``seeds`` as the
+    run's returns (D-173), so ``coord_zero_sample_return`` equals the sampled
+    return of a run executed with z = 0; the deterministic readout is one
+    episode with the mean action and z = 0.
+    """
+    values: list[float] = []
+    for mode, action in COORDINATION_EXECUTIONS:
+        res = evaluate_policy(env, actor, cfg, dims, seeds, episodes, mode, action, params)
+        summary = coordination_summary(spec, res.final_actions)
+        values += [*(summary[key] for key in _summary_keys(spec)), res.mean]
+    det = evaluate_policy(env, actor, cfg, dims, seeds, 1, "zero", "mean", params)
+    return values + det.final_actions[0].ravel().tolist()  # (N * A,) joint action

@@ -23,7 +23,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,7 +34,8 @@ from vm3ac_ref import rundir
 from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import ReplayBuffer
-from vm3ac_ref.envs.registry import env_names, make_array_env
+from vm3ac_ref.envs.registry import coordination_spec, env_names, make_array_env
+from vm3ac_ref.evaluate import coordination_columns
 from vm3ac_ref.io import from_json_array, json_array, read_npz, write_json, write_npz
 from vm3ac_ref.seeding import (
     GENERATOR_STREAMS,
@@ -49,6 +50,27 @@ LOSS_KEYS = ("loss_v", "loss_q", "loss_actor", "entropy", "log_q")
 EVAL_COLUMNS = {"mean": "mean_action", "sample": "sampled"}  # eval_action -> column prefix
 EVAL_RETURNS = tuple(f"{c}_return_{m}" for c in EVAL_COLUMNS.values() for m in ("mean", "std"))
 EVAL_HEADER = ("step", "wall_time", "return_mean", "return_std", *EVAL_RETURNS, *LOSS_KEYS)
+
+
+def eval_header(config: RunConfig) -> tuple[str, ...]:
+    """The evals.csv header of a run: ``EVAL_HEADER``, then a coordination game's columns.
+
+    A game of :mod:`vm3ac_ref.envs.coordination` (named in the registry, with
+    the run's ``env_kwargs``) adds the measured coordination of
+    :func:`vm3ac_ref.evaluate.coordination_columns` (D-280); every other
+    environment has ``EVAL_HEADER`` alone.  Only registry names are looked
+    at: a ``module:attr`` environment is never imported for a header (D-183).
+    """
+    return env_eval_header(config.train.env, config.train.env_kwargs)
+
+
+def env_eval_header(env: str, env_kwargs: Mapping | None = None) -> tuple[str, ...]:
+    """:func:`eval_header` from a run's ``train.env`` and ``train.env_kwargs`` alone."""
+    known = isinstance(env, str) and env in env_names()
+    spec = coordination_spec(env, **dict(env_kwargs or {})) if known else None
+    return EVAL_HEADER if spec is None else (*EVAL_HEADER, *coordination_columns(spec))
+
+
 CHECKPOINT = "checkpoint.npz"
 CONFIG = "config.json"
 EVALS = "evals.csv"
@@ -196,7 +218,8 @@ def run_to_arrays(run: Run) -> dict[str, np.ndarray]:
         acts = np.stack(ep.actions) if ep.actions else np.zeros((0, N, A))  # (T, N, A)
         arrays |= {"episode/actions": acts, "episode/obs": ep.obs, "episode/x": ep.x}
         arrays |= {"episode/x0": ep.x0, "episode/return": ep.ret}  # D-147
-    arrays["evals"] = np.array(run.evals, dtype=np.float64).reshape(-1, len(EVAL_HEADER))
+    width = len(eval_header(run.config))  # D-280
+    arrays["evals"] = np.array(run.evals, dtype=np.float64).reshape(-1, width)
     arrays["loss_sums"] = run.loss_sums.copy()
     meta = {
         "format": CHECKPOINT_FORMAT,

@@ -52,7 +52,8 @@ from vm3ac_ref import interrupt, memory, rundir
 from vm3ac_ref._checks import NonFiniteError
 from vm3ac_ref.algorithms import RunConfig, algorithm_for
 from vm3ac_ref.batch import Dims
-from vm3ac_ref.evaluate import EVAL_ACTIONS, EvalResult, evaluate_actions
+from vm3ac_ref.envs.registry import coordination_spec
+from vm3ac_ref.evaluate import EVAL_ACTIONS, EvalResult, coordination_values, evaluate_actions
 from vm3ac_ref.guard import guard_error, raise_if_nonfinite
 from vm3ac_ref.io import write_csv
 from vm3ac_ref.observe import (
@@ -66,7 +67,7 @@ from vm3ac_ref.run import (
     CHECKPOINT,
     CONFIG,  # noqa: F401 -- re-exported, T.CONFIG
     EVAL_COLUMNS,
-    EVAL_HEADER,
+    EVAL_HEADER,  # noqa: F401 -- re-exported, T.EVAL_HEADER
     EVALS,
     LOSS_KEYS,
     EnvFactory,
@@ -76,6 +77,7 @@ from vm3ac_ref.run import (
     check_env_name,
     default_env_factory,
     env_dims,
+    eval_header,
     load_policy,
     new_run,
     read_checkpoint,
@@ -261,15 +263,35 @@ def evaluate_actor(
     )
 
 
-def evaluation_row(run: Run, results: dict[str, EvalResult]) -> list[float]:
-    """One evals.csv row (``EVAL_HEADER``): returns, then the mean losses since the last row."""
+def evaluation_row(
+    run: Run, results: dict[str, EvalResult], coordination: list[float] = ()
+) -> list[float]:
+    """One evals.csv row (``eval_header``): returns, the mean losses since the last row,
+    then a coordination game's measured coordination (``coordination``, D-280)."""
     if run.loss_count:
         losses = run.loss_sums / run.loss_count  # (5,) means since the previous row
     else:
         losses = np.full(len(LOSS_KEYS), np.nan)  # no gradient step yet (D-97)
     chosen = results[run.config.train.eval_action]
     both = [v for a in EVAL_COLUMNS for v in (results[a].mean, results[a].std)]
-    return [run.step, run.wall_time, chosen.mean, chosen.std, *both, *losses.tolist()]
+    row = [run.step, run.wall_time, chosen.mean, chosen.std, *both, *losses.tolist()]
+    return row + list(coordination)
+
+
+def evaluate_coordination(run: Run, env) -> list[float]:
+    """The coordination columns of a coordination game's evaluation row, [] elsewhere (D-280).
+
+    From the run's evaluation seeds (D-173) and ``eval_episodes`` episodes
+    per execution of the latent (:func:`vm3ac_ref.evaluate.coordination_values`).
+    """
+    spec = coordination_spec(env)
+    if spec is None:
+        return []
+    cfg, t = run.config, run.config.train
+    seeds = evaluation_seeds(t.seed, t.eval_seed, run.dims.n_agents)  # D-93, D-173
+    params = run.state.params
+    actor = params["actor"]
+    return coordination_values(env, actor, cfg.algo, run.dims, seeds, t.eval_episodes, spec, params)
 
 
 def record_evaluation(run: Run, env, out: Path) -> None:
@@ -280,13 +302,14 @@ def record_evaluation(run: Run, env, out: Path) -> None:
     """
     try:
         results = evaluate_actor(run.config, run.dims, run.state.params, env)  # D-173
+        coordination = evaluate_coordination(run, env)  # D-280
     except FloatingPointError as e:
         where = f"in evaluation {len(run.evals)} at training step {run.step}"
         raise FloatingPointError(f"{where}: {e}") from None
-    run.evals.append(evaluation_row(run, results))
+    run.evals.append(evaluation_row(run, results, coordination))
     run.loss_sums = np.zeros(len(LOSS_KEYS))
     run.loss_count = 0
-    write_csv(out / EVALS, EVAL_HEADER, [[int(r[0]), *r[1:]] for r in run.evals])
+    write_csv(out / EVALS, eval_header(run.config), [[int(r[0]), *r[1:]] for r in run.evals])
 
 
 # ------------------------------------------------------------------- the loop
