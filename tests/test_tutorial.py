@@ -118,9 +118,14 @@ def test_chapter_is_a_short_notebook_that_ends_with_a_question(chapter):
     assert len((TUTORIAL / f"{chapter}.py").read_text().splitlines()) <= 320
 
 
-def test_chapters_are_one_to_five_with_six_left_free():
-    """Chapters 1-5 exist; chapter 6 (deep coordination games) is added with its results."""
-    assert [c[:2] for c in CHAPTERS] == ["01", "02", "03", "04", "05"]
+def test_chapters_are_numbered_in_order_and_each_has_a_test_of_its_numbers():
+    """Chapters 01, 02, ... without a gap (at least 1-5), each with a test_chapter_NN_* here."""
+    numbers = [int(c[:2]) for c in CHAPTERS]
+    assert numbers == list(range(1, len(numbers) + 1)) and len(numbers) >= 5
+    tested = {
+        name[len("test_chapter_") :][:2] for name in globals() if name.startswith("test_chapter_")
+    }
+    assert {c[:2] for c in CHAPTERS} <= tested
 
 
 # ------------------------------------------------------------------ chapter 1
