@@ -34,10 +34,35 @@ def checkpoint_step(run_dir):
 
 
 # ------------------------------------------------------------------ parsing
-def test_parse_sets_reads_pairs_and_later_pairs_win():
-    assert cli.parse_sets(["a=1", "hidden=16,16", "a=2"]) == {"a": "2", "hidden": "16,16"}
+def test_parse_sets_reads_pairs_and_refuses_a_field_given_twice():
+    """One field, one name (issue 24 item 6): before, the later pair silently won."""
+    assert cli.parse_sets(["a=1", "hidden=16,16"]) == {"a": "1", "hidden": "16,16"}
     with pytest.raises(ValueError, match="expected field=value"):
         cli.parse_sets(["novalue"])
+    for pairs in (["lr=0.1", "algo.lr=0.2"], ["lr=0.1", "lr=0.2"], ["train.seed=1", "seed=2"]):
+        with pytest.raises(ValueError, match=rf"--set '{pairs[1]}': the field \w+ is given twice"):
+            cli.parse_sets(pairs)
+    with pytest.raises(ValueError, match="eval_every is given twice"):
+        cli.parse_sets(["eval_every=10", "train.eval_every=20"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "named"),
+    [
+        (["--set", "lr=0.1", "algo.lr=0.2"], "--set 'algo.lr=0.2': the field lr is given twice"),
+        (["--set", "lr=0.1", "--set", "lr=0.2"], "--set 'lr=0.2': the field lr is given twice"),
+        (
+            ["--env-set", "max_cycles=5", "max_cycles=6"],
+            "'max_cycles=6': max_cycles is given twice",
+        ),
+    ],
+)
+def test_train_refuses_two_values_for_one_field(tmp_path, capsys, argv, named):
+    out = tmp_path / "r"
+    status = cli.main(["train", "--env", "cn3", "--steps", "10", "--out", str(out), *argv])
+    assert status == cli.EXIT_CONFIG and not out.exists()
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and named in err, err
 
 
 def test_set_is_repeatable_with_several_pairs_per_flag():
@@ -97,7 +122,7 @@ def test_progress_line_goes_to_stderr(tmp_path, capsys, monkeypatch):
     [
         ({"--env": "no-such-env"}, "unknown environment 'no-such-env'"),
         ({"extra": ["--set", "bogus=1"]}, "unknown field"),
-        ({"extra": ["--set", "batch_size=many"]}, "batch_size: cannot read 'many'"),
+        ({"extra": ["--set", "updates_per_block=many"]}, "updates_per_block: cannot read 'many'"),
         ({"extra": ["--set", "tau=2"]}, r"tau: expected in \(0, 1\]"),
         ({"--steps": "0"}, "total_steps: expected > 0"),
     ],
@@ -277,3 +302,25 @@ def test_plot_without_matplotlib_says_how_to_install_it(tmp_path, capsys, monkey
     assert code == cli.EXIT_CONFIG
     assert "pip install vm3ac-ref[plot]" in capsys.readouterr().err
     assert not (tmp_path / "c.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("pair", "named"),
+    [("bogus=1", "bogus=1 (TypeError"), ("n_agents=2.5", "n_agents=2.5 (TypeError")],
+)
+@pytest.mark.parametrize("command", ["train", "baseline"])
+def test_env_set_values_the_constructor_refuses_are_one_line_exit_2(
+    tmp_path, capsys, command, pair, named
+):
+    """Issue 24 item 5: these were tracebacks with exit status 1 (the non-finite status)."""
+    out = tmp_path / "r"
+    argv = {
+        "train": ["train", "--env", "cn3", "--steps", "10", "--out", str(out), "--quiet"],
+        "baseline": ["baseline", "--env", "cn3", "--episodes", "1", "--policy", "zero"],
+    }[command]
+    assert cli.main([*argv, "--env-set", pair]) == cli.EXIT_CONFIG
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith(f"vm3ac {command}: error: environment 'cn3' refused the arguments")
+    assert f"--env-set {named}" in err and not captured.out and not out.exists()

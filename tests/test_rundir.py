@@ -296,8 +296,10 @@ def test_check_new_run_allows_empty_and_an_identical_start_only(tmp_path):
     rundir.check_new_run(tmp_path, new)  # empty
     write_json(tmp_path / "config.json", {**new, "seed": 0, "version": "x"})
     (tmp_path / "evals.csv").write_text("step\n0\n")
+    before = sorted((q.name, q.read_bytes()) for q in tmp_path.iterdir())
     rundir.check_new_run(tmp_path, new)  # the same start, no checkpoint: a restart
-    assert not (tmp_path / "evals.csv").exists()
+    # A check only (a sweep plans with it, D-203): the restart itself rewrites evals.csv.
+    assert sorted((q.name, q.read_bytes()) for q in tmp_path.iterdir()) == before
     other = resolve_config("cn3", "vm3ac", {"lr": 0.01}).to_dict()
     with pytest.raises(ValueError, match=r"start of another run .* differs in algo.lr"):
         rundir.check_new_run(tmp_path, other)
@@ -312,7 +314,7 @@ def test_check_new_run_allows_empty_and_an_identical_start_only(tmp_path):
     (tmp_path / "checkpoint.npz").unlink()
     (tmp_path / "config.json").unlink()
     with pytest.raises(
-        ValueError, match=r"not empty and not a run directory \(it holds mine.txt\)"
+        ValueError, match=r"not empty and not a run directory \(it holds evals.csv, mine.txt\)"
     ):
         rundir.check_new_run(tmp_path, new)
 

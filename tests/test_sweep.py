@@ -8,8 +8,10 @@ bitwise where an uninterrupted sweep ends, a failed run is reported and does
 not stop the others, and ``--dry-run`` only lists.
 """
 
+import dataclasses
 import fcntl
 import io
+import math
 import os
 import signal
 import subprocess
@@ -17,11 +19,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from vm3ac_ref import cli, sweep, sweep_spec
+from vm3ac_ref import cli, rundir, sweep, sweep_spec
 from vm3ac_ref.algorithms import resolve_config
-from vm3ac_ref.io import read_csv, read_json, write_csv, write_json
+from vm3ac_ref.io import json_array, read_csv, read_json, write_csv, write_json, write_npz
+from vm3ac_ref.run import EVAL_HEADER
 
 TINY_SET = """
 [set]
@@ -159,33 +163,84 @@ def test_select_keeps_the_runs_matching_a_glob(tmp_path):
 
 
 # ------------------------------------------------------------------- planning
-def fake_run(run: sweep_spec.RunSpec, last_step: int, config=None, checkpoint=False) -> None:
-    """A run directory by hand: config.json (the spec's unless given), evals up to last_step."""
+def eval_rows(last_step: int) -> list[list[float]]:
+    """Evaluation rows at steps 0, 100, ..., last_step (EVAL_HEADER long, NaN losses)."""
+    width = len(EVAL_HEADER)
+    return [
+        [s, 0.5 * s, -1.0, 0.0] + [float("nan")] * (width - 4) for s in range(0, last_step + 1, 100)
+    ]
+
+
+def fake_run(run, last_step, config=None, checkpoint=None, rows=None) -> None:
+    """A run directory by hand: config.json (the spec's unless given), evals up to last_step.
+
+    ``checkpoint``: the step of a checkpoint.npz (meta and the evaluation rows up to it).
+    """
     run.out.mkdir(parents=True)
     write_json(run.out / "config.json", config or run.config)
-    rows = [[s, 0.0, -1.0, 0.0] for s in range(0, last_step + 1, 100)]
-    write_csv(run.out / "evals.csv", ["step", "wall_time", "return_mean", "return_std"], rows)
-    if checkpoint:
-        from vm3ac_ref.io import json_array, write_npz
-
-        meta = {"step": last_step + 7, "config": config or run.config}
-        write_npz(run.out / "checkpoint.npz", {"meta": json_array(meta)})
+    write_csv(run.out / "evals.csv", EVAL_HEADER, rows or eval_rows(last_step))
+    if checkpoint is not None:
+        meta = {"step": checkpoint, "config": config or run.config}
+        evals = np.array(eval_rows(checkpoint), dtype=np.float64)
+        write_npz(run.out / "checkpoint.npz", {"meta": json_array(meta), "evals": evals})
 
 
 def test_plan_reads_each_state_of_a_run_directory(tmp_path):
-    runs = sweep_spec.load_spec(write_spec(tmp_path, spec_body(seeds=5))).runs
-    fake_run(runs[0], 200)
-    fake_run(runs[1], 100, checkpoint=True)
+    """Complete only when the checkpoint holds total_steps and the files agree (issue 24 item 1).
+
+    On the code before issue 24, directories 5, 6 and 8 were "complete" (their evals.csv
+    reaches 200): 5 has no checkpoint, 6 has one at step 100 (killed between the final row
+    and the final checkpoint), 8 has the temporary file of an interrupted write.
+    """
+    runs = sweep_spec.load_spec(write_spec(tmp_path, spec_body(algos=("vm3ac",), seeds=10))).runs
+    fake_run(runs[0], 200, checkpoint=200)
+    fake_run(runs[1], 100, checkpoint=107)
     fake_run(runs[2], 100)
     other = {**runs[3].config, "algo": {**runs[3].config["algo"], "beta": 0.5}}
     fake_run(runs[3], 200, config=other)
-    plans = [sweep.plan_run(r) for r in runs[:5]]
-    assert [p.action for p in plans] == ["complete", "resume", "restart", "conflict", "start"]
+    fake_run(runs[5], 200)
+    fake_run(runs[6], 200, checkpoint=100)
+    fake_run(runs[7], 200, checkpoint=200)
+    (runs[7].out / "evals.csv").unlink()
+    fake_run(runs[8], 200, checkpoint=200)
+    (runs[8].out / ".checkpoint.npz.k7.tmp").write_bytes(b"PK")
+    changed = eval_rows(200)
+    changed[1][2] = -2.0
+    fake_run(runs[9], 200, checkpoint=200, rows=changed)
+    plans = [sweep.plan_run(r) for r in runs]
+    assert [p.action for p in plans] == [
+        "complete", "resume", "restart", "conflict", "start",
+        "restart", "resume", "resume", "resume", "resume",
+    ]  # fmt: skip
     assert plans[1].steps_done == 107 and plans[1].steps_to_do == 200 - 107
     assert "algo.beta (run 0.5, spec 0.1)" in plans[3].detail
+    assert plans[6].steps_done == 100 and "checkpoint at step 100 of 200" in plans[6].detail
+    assert plans[7].steps_to_do == 0 and "evals.csv is missing" in plans[7].detail
+    assert ".checkpoint.npz.k7.tmp" in plans[8].detail
+    assert "differs from the checkpoint's 3 rows" in plans[9].detail
     longer = {**runs[0].config, "train": {**runs[0].config["train"], "total_steps": 999}}
     write_json(runs[0].out / "config.json", longer)
     assert sweep.plan_run(runs[0]).action == "complete"  # only total_steps differs
+    assert plans[7].argv() == runs[7].resume_argv(200)
+
+
+def test_plan_refuses_what_the_childs_own_checks_refuse(tmp_path):
+    """A directory vm3ac train would refuse is a conflict, with the child's own message."""
+    runs = sweep_spec.load_spec(write_spec(tmp_path, spec_body(algos=("vm3ac",), seeds=3))).runs
+    runs[0].out.mkdir(parents=True)
+    (runs[0].out / "notes.txt").write_text("mine")  # not a run: vm3ac train refuses it
+    runs[1].out.parent.mkdir(parents=True, exist_ok=True)
+    runs[1].out.write_text("a file")  # --out is a file
+    fake_run(runs[2], 200, checkpoint=200)
+    doc = read_json(runs[2].out / "config.json")
+    write_json(runs[2].out / "config.json", {**doc, "seed": 99})  # edited: a resume refuses it
+    plans = [sweep.plan_run(r) for r in runs]
+    assert [p.action for p in plans] == ["conflict"] * 3
+    with pytest.raises(ValueError) as refused:
+        rundir.check_new_run(runs[0].out, runs[0].config)
+    assert plans[0].detail == str(refused.value)
+    assert "is a file" in plans[1].detail
+    assert "seed (99 vs 2)" in plans[2].detail
 
 
 # ----------------------------------------------------------------- end to end
@@ -311,18 +366,18 @@ def test_a_sweep_killed_mid_run_resumes_and_ends_as_if_never_stopped(tmp_path):
 
 
 def test_a_failed_run_is_reported_and_the_others_finish(tmp_path):
-    # navigation's constructor has no argument "colour": that run fails when it builds cn3.
+    # lr = 1e30 makes the first gradient steps overflow: that run stops with exit status 1.
     body = (
         'root = "r"\ntotal_steps = 100\nseeds = 1\nalgos = ["ma-sac"]\n'
         '[[group]]\nenvs = ["cn3"]\n'
-        '[[group]]\nenvs = ["pp3"]\ngrid = { "env.colour" = ["red"] }\n'
+        '[[group]]\nenvs = ["pp3"]\ngrid = { lr = [1e30] }\n'
     )
     spec = write_spec(tmp_path, body)
     res = run_cli("sweep", str(spec), "--jobs", "2")
     assert res.returncode == 1
     failed = [ln for ln in res.stdout.splitlines() if "FAILED" in ln]
-    assert len(failed) == 1 and "pp3-colour=red/ma-sac/s0" in failed[0]
-    assert "colour" in failed[0] and "exit status" in failed[0]
+    assert len(failed) == 1 and "pp3/ma-sac-lr=1e+30/s0" in failed[0]
+    assert "non-finite" in failed[0] and "exit status 1" in failed[0]
     assert "done (started, 100 steps)" in res.stdout
     header, values = read_csv(tmp_path / "r/cn3/ma-sac/s0/evals.csv")
     assert values[-1, header.index("step")] == 100
@@ -352,18 +407,39 @@ def test_the_ray_backend_without_ray_says_how_to_install_it(tmp_path, monkeypatc
         sweep.run_sweep(spec, backend="ray", stream=io.StringIO())
 
 
-def test_progress_eta_is_seconds_per_step_times_steps_left_over_workers():
+def test_progress_eta_counts_each_phase_at_its_own_rate(tmp_path):
+    """The sweep's ETA: warm-up and update steps left, each at its measured rate (item 12).
+
+    Runs of 400 steps with warm-up 100, rows every 100 steps.  The run that finished
+    took 1 s per 100 warm-up steps and 10 s per 100 update steps (its evals.csv), so
+    one run left from step 0 needs 1 + 30 = 31 s and one left at step 200 needs 20 s:
+    (31 + 20) / 2 workers = 25.5 s.  The code before issue 24 took 40 s / 400 steps for
+    every step: (400 + 200) * 0.1 / 2 = 30 s.
+    """
+    spec = write_spec(tmp_path, spec_body(steps=400, algos=("ma-sac",), seeds=3))
+    runs = sweep_spec.load_spec(spec).runs  # warmup_steps = 50 in TINY_SET: set it to 100
     runs = [
-        sweep_spec.RunSpec(f"r{i}", Path("x"), Path("y"), "cn3", "vm3ac", i, 100, (), (), {})
-        for i in range(3)
+        dataclasses.replace(
+            r, config={**r.config, "train": {**r.config["train"], "warmup_steps": 100}}
+        )
+        for r in runs
     ]
-    plans = [sweep.Plan(r, "start") for r in runs]
+    walls = [0.0, 1.0, 11.0, 21.0, 31.0]
+    rows = [
+        [s, w, -1.0, 0.0] + [0.0] * (len(EVAL_HEADER) - 4)
+        for s, w in zip(range(0, 401, 100), walls, strict=True)
+    ]
+    runs[0].out.mkdir(parents=True)
+    write_csv(runs[0].out / "evals.csv", EVAL_HEADER, rows)
+    plans = [sweep.Plan(runs[0], "start"), sweep.Plan(runs[1], "start"),
+             sweep.Plan(runs[2], "resume", steps_done=200)]  # fmt: skip
     stream = io.StringIO()
     p = sweep.Progress(plans, workers=2, stream=stream)
-    p.finished(sweep.Outcome("r0", "start", True, 40.0))
-    p.finished(sweep.Outcome("r1", "start", False, 1.0, "boom"))
+    assert math.isnan(p.eta())  # nothing measured yet
+    p.finished(sweep.Outcome(runs[0].name, "start", True, 40.0, start_step=0, steps=400))
+    assert p.eta() == pytest.approx((31 + 20) / 2)
+    p.finished(sweep.Outcome(runs[1].name, "start", False, 1.0, "boom"))
     lines = stream.getvalue().splitlines()
-    # 40 s for 100 steps; 200 steps left on 2 workers: 200 * 0.4 / 2 = 40 s.
-    assert "ETA 0:00:40" in lines[0] and lines[0].startswith("[1/3] r0: done")
+    assert "ETA 0:00:26" in lines[0] and lines[0].startswith(f"[1/3] {runs[0].name}: done")
     assert "FAILED: boom" in lines[1] and "1 failed" in lines[1]
-    assert "ETA 0:00:20" in lines[1]  # the failed run's steps are no longer to do
+    assert "ETA 0:00:10" in lines[1]  # the failed run's steps are no longer to do: 20 / 2

@@ -192,6 +192,54 @@ def test_resumed_run_ends_bitwise_equal_to_an_uninterrupted_one(tmp_path):
     assert np.array_equal(full[:, keep], half[:, keep], equal_nan=True)
 
 
+@pytest.mark.parametrize("damage", ["deleted", "stale", "truncated"])
+def test_a_resume_at_total_steps_rewrites_evals_csv_from_the_checkpoint(tmp_path, damage):
+    """Issue 24 item 3: every session writes evals.csv from the checkpoint's rows (D-202).
+
+    A run at its final step whose evals.csv is gone (or was left by an older
+    attempt: a row with another value, a row missing) got nothing from a resume
+    before: no step is left, so no evaluation rewrote it.  The rows come back
+    byte for byte as training wrote them, and config.json too.
+    """
+    out = tmp_path / "r"
+    over = {"eval_every": 50, "eval_episodes": 1}
+    T.train(tiny("cn3", total_steps=100, **over), out)
+    evals, config = (out / T.EVALS).read_bytes(), (out / T.CONFIG).read_bytes()
+    if damage == "deleted":
+        (out / T.EVALS).unlink()
+    else:
+        lines = evals.decode().splitlines(keepends=True)
+        cells = lines[2].split(",")
+        cells[2] = "123.0"  # the step-50 row's return
+        lines[2] = ",".join(cells)
+        (out / T.EVALS).write_text("".join(lines if damage == "stale" else lines[:-1]))
+    (out / T.CONFIG).unlink()
+    run = T.resume(out)
+    assert run.step == 100 and len(run.evals) == 3  # nothing trained, nothing evaluated
+    assert (out / T.EVALS).read_bytes() == evals
+    assert (out / T.CONFIG).read_bytes() == config
+
+
+def test_a_start_replaces_the_evals_csv_of_a_dead_start(tmp_path):
+    """A dead start's config.json and stale evals.csv (no checkpoint): train starts again (D-181).
+
+    The stale rows (more than the new run has, another value) are gone from the first
+    session on: evals.csv is the checkpoint's rows, then the new evaluations.
+    """
+    config = tiny("cn3", total_steps=100, eval_every=50, eval_episodes=1)
+    T.train(config, tmp_path / "whole")
+    out = tmp_path / "dead"
+    out.mkdir()
+    (out / T.CONFIG).write_bytes((tmp_path / "whole" / T.CONFIG).read_bytes())
+    rows = (tmp_path / "whole" / T.EVALS).read_text().splitlines(keepends=True)
+    (out / T.EVALS).write_text("".join([*rows, rows[-1].replace("100,", "150,", 1)]))
+    T.train(config, out)
+    header, a = read_csv(out / T.EVALS)
+    _, b = read_csv(tmp_path / "whole" / T.EVALS)
+    keep = [i for i, h in enumerate(header) if h != "wall_time"]
+    assert np.array_equal(a[:, keep], b[:, keep], equal_nan=True)
+
+
 def test_float32_runs_store_float32_and_resume_bitwise(tmp_path):
     over = {"dtype": "float32", "warmup_steps": 4, "eval_every": 5, "eval_episodes": 2}
     factory = product_factory(horizon=3)
@@ -297,13 +345,42 @@ def test_evaluating_the_checkpoint_reproduces_the_last_evaluation_row(tmp_path):
 def test_progress_line_reports_steps_rate_last_return_and_eta():
     class FakeRun:
         step, evals = 0, []
-        config = tiny("cn3", total_steps=1000)
+        config = tiny("cn3", total_steps=1000, warmup_steps=0)
 
     run = FakeRun()
     p = T.Progress(run, enabled=True)
-    run.step, run.evals = 250, [[200, 1.0, -12.5, 0.0]]
-    line = p.line(run, p.t0 + 10.0)
-    assert line == "step 250/1000 | 25.0 steps/s | last eval return -12.500 | ETA 0:00:30"
+    run.step = 1  # the first update-phase step (updates from step max(warmup, 1) = 1)
+    p.mark(run, p.t0 + 0.04)
+    run.step, run.evals = 251, [[200, 1.0, -12.5, 0.0]]
+    line = p.line(run, p.t0 + 10.04)
+    assert line == "step 251/1000 | 25.0 steps/s | last eval return -12.500 | ETA 0:00:30"
+
+
+def test_progress_eta_is_the_update_phase_rate_and_warming_up_before():
+    """Issue 24 item 12: warm-up steps (no gradient step) no longer set the rate.
+
+    Warm-up 100 of 1000 steps in 2 s, then 150 update steps in 10 s: 15 steps/s, so
+    750 steps left take 50 s.  The code before issue 24 took 250 steps in 12 s
+    (20.8 steps/s) and promised 36 s.
+    """
+
+    class FakeRun:
+        step, evals = 0, []
+        config = tiny("cn3", total_steps=1000, warmup_steps=100)
+
+    run = FakeRun()
+    p = T.Progress(run, enabled=True)
+    run.step = 50
+    assert p.line(run, p.t0 + 1.0).endswith(
+        "| 50.0 steps/s | last eval return n/a | ETA warming up"
+    )
+    run.step = 100  # the step after which the first gradient steps are taken
+    p.mark(run, p.t0 + 2.0)
+    p.mark(run, p.t0 + 5.0)  # marked once: the phase started at the first mark
+    run.step = 250
+    assert p.line(run, p.t0 + 12.0) == (
+        "step 250/1000 | 15.0 steps/s | last eval return n/a | ETA 0:00:50"
+    )
 
 
 def test_progress_prints_at_most_once_per_interval(capsys):

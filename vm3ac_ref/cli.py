@@ -52,6 +52,7 @@ from vm3ac_ref.evaluate import EVAL_ACTIONS, EXEC_Z_MODES, RETURN_UNIT
 from vm3ac_ref.interrupt import Interrupted
 from vm3ac_ref.report import add_subparser as add_report_subparser
 from vm3ac_ref.report import cmd_report
+from vm3ac_ref.run import FLAG_FIELDS, parse_sets, run_config_from_args  # noqa: F401
 from vm3ac_ref.scripted import add_subparser as add_baseline_subparser
 from vm3ac_ref.scripted import cmd_baseline
 from vm3ac_ref.sweep import add_subparser as add_sweep_subparser
@@ -60,41 +61,9 @@ from vm3ac_ref.sweep import cmd_sweep
 EXIT_CONFIG = 2
 EXIT_STOPPED = 1
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell convention
-
-
-# The fields that ``vm3ac train`` also takes as a flag: field -> (scope, flag).
-FLAG_FIELDS = {
-    "env": ("train", "--env"),
-    "algo": ("algo", "--algo"),
-    "total_steps": ("train", "--steps"),
-    "seed": ("train", "--seed"),
-}
-
-
-def parse_sets(pairs: list[str] | None, flags: dict[str, object] | None = None) -> dict[str, str]:
-    """``["a=1", "b=x,y"]`` -> ``{"a": "1", "b": "x,y"}`` (later pairs win).
-
-    ``flags`` holds the values of the flags of :data:`FLAG_FIELDS` by field
-    name (None: not given).  A pair that sets one of those fields (bare or
-    with its scope, e.g. ``seed`` or ``train.seed``) while its flag is given
-    is refused: the value would be given twice, and one would silently win.
-    """
-    out: dict[str, str] = {}
-    for pair in pairs or []:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise ValueError(f"--set {pair!r}: expected field=value")
-        scope, _, name = key.strip().rpartition(".")
-        if name in FLAG_FIELDS and scope in ("", FLAG_FIELDS[name][0]):
-            given = (flags or {}).get(name)
-            if given is not None:
-                flag = FLAG_FIELDS[name][1]
-                raise ValueError(
-                    f"--set {pair!r} conflicts with {flag} {given}: give {name} once, "
-                    f"with {flag} or with --set"
-                )
-        out[key.strip()] = value.strip()
-    return out
+# What to reduce when a command runs out of memory: only a training run's sizes are the
+# configuration's (D-208); a sweep's expansion is bounded before it allocates (D-205).
+MEMORY_ADVICE = {"train": "; reduce buffer_size, hidden or batch_size"}
 
 
 def add_trust_argument(parser: argparse.ArgumentParser) -> None:
@@ -168,7 +137,7 @@ def cmd_train(args) -> int:
     With ``VM3AC_TUNE_MALLOC=1`` the process's allocator is tuned first
     (speed only, D-152).
     """
-    from vm3ac_ref import _malloc, run, train
+    from vm3ac_ref import _malloc, train
 
     _malloc.tune_allocator_if_asked()
     progress = not args.quiet
@@ -187,14 +156,9 @@ def cmd_train(args) -> int:
         raise ValueError("train: --env and --out are required (or --resume RUN_DIR)")
     if args.trust_env:
         raise ValueError("--trust-env: only with --resume (a new run's --env is given already)")
-    flags = {"env": args.env, "algo": args.algo, "total_steps": args.steps, "seed": args.seed}
-    overrides: dict[str, object] = parse_sets(args.set, flags)
-    overrides |= {
-        k: v for k, v in (("total_steps", args.steps), ("seed", args.seed)) if v is not None
-    }
-    if args.env_set:
-        overrides["env_kwargs"] = run.parse_env_sets(args.env_set)  # D-174
-    config = resolve_config(args.env, args.algo or "vm3ac", overrides, training=True)  # D-175
+    config = run_config_from_args(  # D-175, D-203: the resolution a sweep applies too
+        args.env, args.algo, args.set, args.env_set, args.steps, args.seed
+    )
     train.train(config, args.out, progress=progress)
     return 0
 
@@ -352,10 +316,8 @@ def run_command(command, args) -> int:
         return EXIT_CONFIG
     except MemoryError as e:
         detail = f" ({one_line(e)})" if str(e) else ""
-        print(
-            f"{name}: error: out of memory{detail}; reduce buffer_size, hidden or batch_size",
-            file=sys.stderr,
-        )
+        print(f"{name}: error: out of memory{detail}{MEMORY_ADVICE.get(args.command, '')}",
+              file=sys.stderr)  # fmt: skip
         return EXIT_CONFIG
     except FloatingPointError as e:
         print(f"{name}: {one_line(e)}", file=sys.stderr)

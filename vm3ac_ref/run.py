@@ -31,12 +31,20 @@ import numpy as np
 
 import vm3ac_ref
 from vm3ac_ref import rundir
-from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for
+from vm3ac_ref.algorithms import Algorithm, RunConfig, algorithm_for, resolve_config
 from vm3ac_ref.batch import Dims
 from vm3ac_ref.buffer import ReplayBuffer
 from vm3ac_ref.envs.registry import coordination_spec, env_names, make_array_env
 from vm3ac_ref.evaluate import coordination_columns
-from vm3ac_ref.io import from_json_array, json_array, read_npz, write_json, write_npz
+from vm3ac_ref.io import (
+    from_json_array,
+    json_array,
+    read_csv,
+    read_npz,
+    write_csv,
+    write_json,
+    write_npz,
+)
 from vm3ac_ref.seeding import (
     GENERATOR_STREAMS,
     generator_from_state,
@@ -81,9 +89,32 @@ CHECKPOINT_FORMAT = 3
 EnvFactory = Callable[[RunConfig], object]
 
 
+def make_env(name: str, env_kwargs: Mapping[str, object] | None = None):
+    """``make_array_env(name, **env_kwargs)``; arguments the constructor refuses are a ValueError.
+
+    A ``TypeError`` or ``ValueError`` raised while building the environment
+    with ``--env-set`` arguments (``bogus=1``: an unexpected keyword;
+    ``n_agents=2.5``: a float where an integer is needed) becomes one
+    ValueError naming the environment and every argument (D-206).  Without
+    arguments nothing is translated: such an error is a defect, not input.
+    """
+    kwargs = dict(env_kwargs or {})
+    try:
+        return make_array_env(name, **kwargs)
+    except (TypeError, ValueError) as e:
+        if not kwargs:
+            raise
+        given = " ".join(f"{k}={v!r}" for k, v in kwargs.items())
+        why = " ".join(str(e).split()) or type(e).__name__
+        raise ValueError(
+            f"environment {name!r} refused the arguments --env-set {given} "
+            f"({type(e).__name__}: {why}); expected arguments its constructor accepts"
+        ) from None
+
+
 def default_env_factory(config: RunConfig):
-    """``make_array_env(config.train.env, **config.train.env_kwargs)`` (registry, D-174)."""
-    return make_array_env(config.train.env, **config.train.env_kwargs)
+    """``make_env(config.train.env, config.train.env_kwargs)`` (registry, D-174, D-206)."""
+    return make_env(config.train.env, config.train.env_kwargs)
 
 
 def parse_env_sets(pairs: list[str] | None) -> dict[str, bool | int | float | str | None]:
@@ -92,7 +123,8 @@ def parse_env_sets(pairs: list[str] | None) -> dict[str, bool | int | float | st
     ``["continuous_actions=True", "N=3", "mode=fast"]`` ->
     ``{"continuous_actions": True, "N": 3, "mode": "fast"}``: a value is read
     as a Python literal (``ast.literal_eval``) when it is a bool, int,
-    float or None literal, else kept as the string itself; later pairs win.
+    float or None literal, else kept as the string itself.  A name given
+    twice is an error: one of the values would silently win (D-204).
     """
     out: dict[str, bool | int | float | str | None] = {}
     for pair in pairs or []:
@@ -109,8 +141,96 @@ def parse_env_sets(pairs: list[str] | None) -> dict[str, bool | int | float | st
                 f"--env-set {pair!r}: expected a bool, int, float, str or None value, "
                 f"got {type(value).__name__}"
             )
+        if key in out:
+            raise ValueError(
+                f"--env-set {pair!r}: {key} is given twice ({key}={out[key]!r} before); "
+                "give each argument once"
+            )
         out[key] = value
     return out
+
+
+# The fields that ``vm3ac train`` also takes as a flag: field -> (scope, flag).
+FLAG_FIELDS = {
+    "env": ("train", "--env"),
+    "algo": ("algo", "--algo"),
+    "total_steps": ("train", "--steps"),
+    "seed": ("train", "--seed"),
+}
+# The scopes a --set name may carry (algorithms.resolve_config).
+SET_SCOPES = ("", "algo", "train")
+
+
+def field_name(key: str) -> str:
+    """The field a ``--set`` name means: ``"algo.lr"`` and ``"lr"`` -> ``"lr"`` (D-204).
+
+    Field names are unique across an algorithm's config and TrainConfig
+    (``resolve_config``), so the name without its scope is the field; a key
+    with another scope is left whole (``resolve_config`` refuses it).
+    """
+    scope, _, name = key.strip().rpartition(".")
+    return name if scope in SET_SCOPES else key.strip()
+
+
+def parse_sets(
+    pairs: list[str] | None, flags: Mapping[str, object] | None = None
+) -> dict[str, str]:
+    """``["a=1", "b=x,y"]`` -> ``{"a": "1", "b": "x,y"}``, each field given once (D-204).
+
+    A field given twice, under one name or two (``lr=0.1 algo.lr=0.2``), is
+    refused: one of the values would silently win.  ``flags`` holds the
+    values of the flags of :data:`FLAG_FIELDS` by field name (None: not
+    given); a pair that sets one of those fields (bare or with its scope,
+    e.g. ``seed`` or ``train.seed``) while its flag is given is refused too.
+    """
+    out: dict[str, str] = {}
+    seen: dict[str, str] = {}  # field -> the pair that set it
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"--set {pair!r}: expected field=value")
+        name = field_name(key)
+        if name in FLAG_FIELDS and (flags or {}).get(name) is not None:
+            flag = FLAG_FIELDS[name][1]
+            raise ValueError(
+                f"--set {pair!r} conflicts with {flag} {flags[name]}: give {name} once, "
+                f"with {flag} or with --set"
+            )
+        if name in seen:
+            raise ValueError(
+                f"--set {pair!r}: the field {name} is given twice ({seen[name]!r} before); "
+                "give each field once"
+            )
+        seen[name] = pair.strip()
+        out[key.strip()] = value.strip()
+    return out
+
+
+def run_config_from_args(
+    env: str,
+    algo: str | None,
+    sets: list[str] | None = None,
+    env_sets: list[str] | None = None,
+    total_steps: int | None = None,
+    seed: int | None = None,
+) -> RunConfig:
+    """What ``vm3ac train --env --algo --steps --seed --set ... --env-set ...`` trains.
+
+    The one resolution of a new run's words, used by ``vm3ac train`` and by
+    ``vm3ac sweep`` for every run it plans (D-203): ``--set`` pairs
+    (:func:`parse_sets`, one name per field, none that a given flag sets),
+    ``--env-set`` pairs (:func:`parse_env_sets`), ``resolve_config(...,
+    training=True)`` (float32, D-175) and the environment's name
+    (:func:`check_env_name`).  ``algo`` None is ``vm3ac``.
+    """
+    flags = {"env": env, "algo": algo, "total_steps": total_steps, "seed": seed}
+    overrides: dict[str, object] = parse_sets(sets, flags)
+    overrides |= {k: v for k, v in (("total_steps", total_steps), ("seed", seed)) if v is not None}
+    if env_sets:
+        overrides["env_kwargs"] = parse_env_sets(env_sets)  # D-174
+    config = resolve_config(env, algo or "vm3ac", overrides, training=True)  # D-175
+    check_env_name(config.train.env)
+    return config
 
 
 def check_env_name(name: str) -> None:
@@ -392,6 +512,42 @@ def write_config(run: Run, out: Path) -> None:
     doc = run.config.to_dict()
     doc |= {"seed": run.config.train.seed, "version": vm3ac_ref.__version__}
     write_json(out / CONFIG, doc)
+
+
+def write_evals(run: Run, out: Path) -> None:
+    """``evals.csv``: every evaluation row of ``run`` (:func:`eval_header`), the file's one writer.
+
+    Called after each evaluation and at the start of every session, so a
+    start or a resume replaces whatever ``evals.csv`` a killed run left with
+    the checkpoint's rows (D-202).  The step is written as an integer.
+    """
+    write_csv(out / EVALS, eval_header(run.config), [[int(r[0]), *r[1:]] for r in run.evals])
+
+
+def evals_disagreement(
+    out: Path, rows: np.ndarray, header: tuple[str, ...] = EVAL_HEADER
+) -> str | None:
+    """Why ``out/evals.csv`` is not exactly the rows ``(R, C)`` of a checkpoint, or None.
+
+    ``header`` is the run's :func:`eval_header` (a coordination game's is longer).
+
+    What :func:`write_evals` writes from those rows reads back bitwise
+    (io.write_csv), so anything else (no file, another header, a row more or
+    less, a different value; NaN equals NaN) is a disagreement (D-200).
+    """
+    path = out / EVALS
+    try:
+        found, values = read_csv(path)
+    except FileNotFoundError:
+        return f"{path} is missing"
+    except (OSError, ValueError) as e:  # unreadable, a short row, a non-number
+        return f"{path} is unreadable ({' '.join(str(e).split())})"
+    if tuple(found) != tuple(header):
+        return f"{path} has another header than {tuple(header)}"
+    rows = np.asarray(rows, dtype=np.float64).reshape(-1, len(header))  # (R, C)
+    if values.shape != rows.shape or not np.array_equal(values, rows, equal_nan=True):
+        return f"{path} ({len(values)} rows) differs from the checkpoint's {len(rows)} rows"
+    return None
 
 
 # ----------------------------------------------------------- saved policies

@@ -13,8 +13,9 @@ training entry points use before they build anything (D-180..D-184):
   a second writer gets :class:`RunDirLocked` naming that PID, and the lock of
   a process that died (``kill -9``) is free, so it is taken over (D-180);
 - :func:`classify`: ``absent``, ``empty``, ``run`` or ``not-a-run``;
-- :func:`prepare_run_dir`: ``--out`` that is a file, lies under a file or
-  cannot be written is a ValueError before any environment is built;
+- :func:`check_run_dir_path` / :func:`prepare_run_dir`: ``--out`` that is a
+  file, lies under a file or cannot be written is a ValueError before any
+  environment is built;
 - :func:`remove_stale_temporaries`: the ``.checkpoint.npz.*.tmp`` (and other
   run files') temporaries a killed write left behind;
 - :func:`config_differences` / :func:`check_resume_config`: an edited
@@ -277,6 +278,15 @@ def classify(directory: str | os.PathLike) -> str:
     return NOT_A_RUN
 
 
+def check_run_dir_path(directory: str | os.PathLike) -> None:
+    """ValueError, naming the path, when ``directory`` is a file or lies under one (no writes)."""
+    d = Path(directory)
+    for parent in (d, *d.parents):
+        if parent.exists() and not parent.is_dir():
+            what = "is a file" if parent == d else f"lies under {parent}, which is a file"
+            raise ValueError(f"{d}: {what}; expected a run directory")
+
+
 def prepare_run_dir(directory: str | os.PathLike) -> bool:
     """Create ``directory`` (and parents) if needed; True when it was created here.
 
@@ -284,10 +294,7 @@ def prepare_run_dir(directory: str | os.PathLike) -> bool:
     cannot be created or written: all found before any environment is built.
     """
     d = Path(directory)
-    for parent in (d, *d.parents):
-        if parent.exists() and not parent.is_dir():
-            what = "is a file" if parent == d else f"lies under {parent}, which is a file"
-            raise ValueError(f"{d}: {what}; expected a run directory")
+    check_run_dir_path(d)
     created = not d.exists()
     try:
         d.mkdir(parents=True, exist_ok=True)
@@ -355,9 +362,10 @@ def check_new_run(directory: str | os.PathLike, new: Mapping) -> None:
     Under the lock (D-181): an empty directory is fine; so is one with only
     the ``config.json`` (and ``evals.csv``) of an identical configuration
     but no checkpoint, the trace of a run that died before its first
-    checkpoint (its ``evals.csv`` is removed: the restart writes it again).
-    A run with a checkpoint, a different configuration, or a directory with
-    other files is refused, with the command that does work.
+    checkpoint (the restart rewrites its ``evals.csv``, D-202).  A run with
+    a checkpoint, a different configuration, or a directory with other
+    files is refused, with the command that does work.  A check only: it
+    changes nothing, so a sweep applies it when planning (D-203).
     """
     d = Path(directory)
     kind = classify(d)
@@ -384,7 +392,6 @@ def check_new_run(directory: str | os.PathLike, new: Mapping) -> None:
             f"{', '.join(diffs)} (config.json vs this one); start that run with the "
             f"configuration of its {CONFIG}, or choose another --out"
         )
-    (d / EVALS).unlink(missing_ok=True)  # D-181: the restart reproduces it
 
 
 def no_checkpoint_message(directory: str | os.PathLike) -> str:
@@ -546,6 +553,21 @@ def read_checkpoint_meta(path: str | os.PathLike) -> dict:
     if not isinstance(meta, dict) or not isinstance(meta.get("config"), dict):
         raise ValueError(f"{path}: its 'meta' has no 'config' object")
     return meta
+
+
+def read_checkpoint_evals(path: str | os.PathLike) -> np.ndarray:
+    """The evaluation rows ``(R, C)`` of a checkpoint (its ``evals`` entry), or a ValueError."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            rows = np.asarray(data["evals"], dtype=np.float64)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such checkpoint") from None
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        raise ValueError(f"{path}: truncated or corrupted ({_fault(e)})") from None
+    if rows.ndim != 2:
+        raise ValueError(f"{path}: its 'evals' entry has shape {rows.shape}, expected (R, C)")
+    return rows
 
 
 def _fault(e: BaseException) -> str:

@@ -398,10 +398,10 @@ def baseline(
     """
     if int(episodes) < 1:
         raise ValueError(f"episodes: expected >= 1, got {episodes}")
-    from vm3ac_ref.envs.registry import make_array_env
+    from vm3ac_ref.run import make_env
 
     env_kwargs = dict(env_kwargs or {})
-    env = make_array_env(env_name, **env_kwargs)
+    env = make_env(env_name, env_kwargs)  # arguments the constructor refuses: one line (D-206)
     try:
         starts = evaluation_starts(seed, eval_seed, episodes, env.n_agents)  # (M,)
         phase = evaluation_seeds(seed, eval_seed, env.n_agents)

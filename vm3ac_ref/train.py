@@ -55,7 +55,6 @@ from vm3ac_ref.batch import Dims
 from vm3ac_ref.envs.registry import coordination_spec
 from vm3ac_ref.evaluate import EVAL_ACTIONS, EvalResult, coordination_values, evaluate_actions
 from vm3ac_ref.guard import guard_error, raise_if_nonfinite
-from vm3ac_ref.io import write_csv
 from vm3ac_ref.observe import (
     NO_OBSERVER,
     EnvStepEvent,
@@ -68,7 +67,7 @@ from vm3ac_ref.run import (
     CONFIG,  # noqa: F401 -- re-exported, T.CONFIG
     EVAL_COLUMNS,
     EVAL_HEADER,  # noqa: F401 -- re-exported, T.EVAL_HEADER
-    EVALS,
+    EVALS,  # noqa: F401 -- re-exported, T.EVALS
     LOSS_KEYS,
     EnvFactory,
     Episode,
@@ -77,7 +76,6 @@ from vm3ac_ref.run import (
     check_env_name,
     default_env_factory,
     env_dims,
-    eval_header,
     load_policy,
     new_run,
     read_checkpoint,
@@ -85,6 +83,7 @@ from vm3ac_ref.run import (
     save_checkpoint,
     with_total_steps,
     write_config,
+    write_evals,
 )
 from vm3ac_ref.seeding import ENV_SEED_HIGH, evaluation_seeds
 from vm3ac_ref.update import TrainState
@@ -309,33 +308,53 @@ def record_evaluation(run: Run, env, out: Path) -> None:
     run.evals.append(evaluation_row(run, results, coordination))
     run.loss_sums = np.zeros(len(LOSS_KEYS))
     run.loss_count = 0
-    write_csv(out / EVALS, eval_header(run.config), [[int(r[0]), *r[1:]] for r in run.evals])
+    write_evals(run, out)
 
 
 # ------------------------------------------------------------------- the loop
 class Progress:
-    """A progress line on stderr (steps, steps/s, last evaluation return, ETA), rate-limited."""
+    """A progress line on stderr (steps, steps/s, last evaluation return, ETA), rate-limited.
+
+    The rate and the ETA are those of the update phase (D-207): the warm-up
+    steps take no gradient step and run several times faster, so a rate that
+    counts them promises too early an end.  Before the first update-phase
+    step (``step >= max(warmup_steps, 1)``, when gradient steps start) the
+    line says ``ETA warming up``; from then on the rate is measured from the
+    first update-phase step this session saw, and the ETA is the steps left
+    over that rate.
+    """
 
     def __init__(self, run: Run, enabled: bool, stream=None, interval: float | None = None):
         self.enabled, self.stream = enabled, stream
         self.interval = PROGRESS_INTERVAL if interval is None else interval
         self.t0 = self.last = time.monotonic()
         self.step0 = run.step
+        self.first_update = max(run.config.train.warmup_steps, 1)  # as updates_due
+        self.base: tuple[int, float] | None = None  # (step, time) of the update phase's start
+
+    def mark(self, run: Run, now: float) -> None:
+        """Note the step and time at which this session is first in the update phase."""
+        if self.base is None and run.step >= self.first_update:
+            self.base = (run.step, now)
 
     def line(self, run: Run, now: float) -> str:
         """The progress line for ``run`` at monotonic time ``now``."""
+        self.mark(run, now)
         total = run.config.train.total_steps
-        rate = (run.step - self.step0) / max(now - self.t0, 1e-9)
-        eta = (total - run.step) / rate if rate > 0 else float("inf")
+        if self.base is None:  # warm-up: its own rate, no ETA from it (D-207)
+            rate = (run.step - self.step0) / max(now - self.t0, 1e-9)
+            eta = "warming up"
+        else:
+            step, t = self.base
+            rate = (run.step - step) / (now - t) if now > t else 0.0
+            eta = _duration((total - run.step) / rate if rate > 0 else float("inf"))
         last = f"{run.evals[-1][2]:.3f}" if run.evals else "n/a"
-        return (
-            f"step {run.step}/{total} | {rate:.1f} steps/s | last eval return {last} "
-            f"| ETA {_duration(eta)}"
-        )
+        return f"step {run.step}/{total} | {rate:.1f} steps/s | last eval return {last} | ETA {eta}"
 
     def update(self, run: Run) -> None:
         """Print the line if enabled and at least ``interval`` seconds passed since the last."""
         now = time.monotonic()
+        self.mark(run, now)
         if self.enabled and now - self.last >= self.interval:
             print(self.line(run, now), file=self.stream or sys.stderr, flush=True)
             self.last = now
@@ -421,6 +440,7 @@ def _session(
             run = start(env)
             if run.checkpoint_step is None:
                 save_checkpoint(run, out)  # step 0, before config.json (D-181)
+            write_evals(run, out)  # the checkpoint's rows, whatever a killed run left (D-202)
             write_config(run, out)
             with interrupt.DeferredInterrupt() as stop:
                 return run_loop(run, env, eval_env, out, progress, observer, stop)
