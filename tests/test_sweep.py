@@ -267,6 +267,7 @@ def finished(tmp_path_factory):
         ("fig4-20k", 15, 0),
         ("appF-20k", 15, 0),
         ("smoke", 4, 0),
+        ("coordination", 320, 0),
     ],
 )
 def test_the_experiment_specs_expand_to_their_grids(name, n_runs, n_duplicates):

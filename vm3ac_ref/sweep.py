@@ -65,6 +65,7 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+import math
 import os
 import subprocess
 import sys
@@ -76,7 +77,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vm3ac_ref import rundir
+from vm3ac_ref import cost, rundir
 from vm3ac_ref.run import env_eval_header, evals_disagreement
 from vm3ac_ref.sweep_spec import RunSpec, load_spec
 
@@ -525,6 +526,27 @@ def check_runs(runs: Sequence[RunSpec], memory: bool = True) -> None:
             raise ValueError(f"run {run.name}: {e}") from None
 
 
+def remaining_cost(plans: Sequence[Plan]) -> cost.Estimate:
+    """Core-hours of the steps the plans still train, at the rates measured (D-282).
+
+    Each run counts ``steps_to_do`` environment steps at the rate of its
+    ``(env, algo, dtype)`` in :mod:`vm3ac_ref.cost` (the loaded machine, two
+    runs at a time), times that setting's evaluation overhead at the run's
+    ``eval_episodes`` and ``eval_every`` where it was measured; a setting with
+    no measured rate is listed as unknown, never guessed.
+    """
+    items = []
+    for p in plans:
+        if p.steps_to_do == 0:
+            continue
+        train, algo = p.run.config["train"], p.run.config["algo"]
+        key = (p.run.env, algo["algo"], algo["dtype"])
+        over = cost.eval_overhead(*key, train["eval_episodes"], train["eval_every"])
+        effective = p.steps_to_do * (1.0 if math.isnan(over) else over)  # steps at bench time
+        items.append((*key, round(effective)))
+    return cost.estimate_core_hours(items)
+
+
 def run_sweep(
     spec,
     jobs: int | None = None,
@@ -565,6 +587,7 @@ def run_sweep(
         for p in plans:
             detail = f" ({p.detail})" if p.detail else ""
             print(f"  {p.action:8s} {p.run.name}{detail}", file=stream)
+        print(f"  cost of what is left: {remaining_cost(plans).describe()}", file=stream)
         return 0
     todo = [p for p in plans if p.action != "complete"]
     workers = jobs or os.cpu_count() or 1
