@@ -12,6 +12,8 @@ the checkpoint.
   file of the interrupted write and ends where an uninterrupted run ends.
   Before issue 24 the run was "complete" (its evals.csv reached the end) and
   kept a checkpoint at an earlier step forever.
+- A sweep waits while another holds a run's lock, then plans the run from what
+  it finds (complete: nothing to do).  Before, it failed at once.
 - Two sweeps on one root at once: both exit 0 and every run is trained once.
   Before, the second sweep acted on the plan it made at its start: it unlinked
   the config.json and evals.csv of a run the first had just restarted and
@@ -21,6 +23,7 @@ the checkpoint.
   evals.csv is gone is repaired by a resume that trains nothing.
 """
 
+import fcntl
 import io
 import os
 import signal
@@ -38,6 +41,8 @@ from vm3ac_ref.io import read_csv, read_npz
 START_WAIT = 120.0
 # Seconds for the runs of a killed sweep to die (they get SIGKILL at once, PDEATHSIG).
 KILL_WAIT = 20.0
+# Seconds a sweep must keep waiting for a lock the test holds (it fails at once if it does not).
+LOCK_WAIT = 1.0
 HANG = "VM3AC_TEST_HANG_AT_FINAL_CHECKPOINT"
 # Imported by every Python process started with this directory on PYTHONPATH: a write of a
 # checkpoint at total_steps begins (its temporary file gets its first bytes), writes the
@@ -76,6 +81,8 @@ def wait_for(condition, what: str, timeout: float, proc=None) -> None:
 
 
 def sweep_process(spec, *args, env=None) -> subprocess.Popen:
+    """``vm3ac sweep SPEC ARGS`` as a child process, its output unbuffered into one pipe."""
+    env = {**(env or os.environ), "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
         [sys.executable, "-m", "vm3ac_ref", "sweep", str(spec), *args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
@@ -179,6 +186,31 @@ def test_two_sweeps_on_one_root_train_every_run_once(tmp_path):
         assert sweep.plan_run(run).action == "complete"
     trained = [ln for ln in (out_a + out_b).splitlines() if "cn3/ma-sac/s0: done (" in ln]
     assert len(trained) == 2 and sum("complete already, 0 steps" in ln for ln in trained) == 1
+
+
+def test_a_sweep_waits_for_the_runs_lock_then_plans_what_it_finds(tmp_path):
+    """While another sweep holds a run's lock, wait; then act on what that sweep left (D-201).
+
+    The test holds ``run.lock`` as a sweep holds it for its child and, meanwhile,
+    trains the run to completion itself.  Before issue 24 the sweep failed at once
+    ("another sweep is training this run"); planning only at its start, it would
+    then have started a run that exists (vm3ac train refuses: exit status 1).
+    """
+    spec = write_spec(tmp_path, spec_body(steps=100, algos=("ma-sac",), seeds=1))
+    (run,) = sweep_spec.load_spec(spec).runs
+    run.aside.mkdir(parents=True)
+    with open(run.aside / sweep.LOCK, "a") as held:
+        fcntl.flock(held.fileno(), fcntl.LOCK_EX)
+        proc = sweep_process(spec, "--jobs", "1")
+        assert "1 start" in proc.stdout.readline()  # planned: a start; now it waits
+        trained_straight(run, run.out)
+        time.sleep(LOCK_WAIT)
+        assert proc.poll() is None, proc.stdout.read()
+        checkpoint = (run.out / "checkpoint.npz").stat().st_mtime_ns
+    out, _ = proc.communicate(timeout=START_WAIT)
+    assert proc.returncode == 0, out
+    assert f"{run.name}: done (complete already, 0 steps)" in out
+    assert (run.out / "checkpoint.npz").stat().st_mtime_ns == checkpoint  # not trained again
 
 
 def test_a_dead_start_is_restarted_and_a_final_run_without_evals_repaired(tmp_path):
