@@ -154,3 +154,19 @@ def test_incomplete_runs_are_listed_and_bad_values_name_the_file(tmp_path):
     with pytest.raises(ValueError, match=str(bad)):
         CR.read_run(bad)
     assert CR.main([str(tmp_path), "--out", str(tmp_path / "o2"), "--no-figures"]) == 2
+
+
+def test_the_post_hoc_reading_is_the_modes_return_over_the_best_optimum(tmp_path):
+    spec = coordination_spec("overgen-n2")
+    best = float(spec.optimum_returns[0])  # the narrow optimum, reward 1 per step
+    header = env_eval_header("overgen-n2")
+    for s, mode_return in enumerate([0.95 * best, 0.89 * best, 0.5 * best]):
+        d = write_run(tmp_path, "overgen-n2", "vm3ac", s, 0.0)  # never in the tolerance box
+        rows = np.loadtxt(d / "evals.csv", delimiter=",", skiprows=1)
+        rows[-1, header.index("coord_shared_seed_mean_return")] = mode_return
+        write_csv(d / "evals.csv", header, rows.tolist())
+    runs = [CR.read_run(p) for p in CR.find_runs([tmp_path])]
+    assert [r.shares[CR.POSTHOC] for r in runs] == pytest.approx([0.95, 0.89, 0.5])
+    assert [r.coordinated for r in runs] == [False] * 3  # the primary reading is unchanged
+    arm = CR.group_arms(runs)[(1, "overgen-n2", 0.1)]["vm3ac"]
+    assert (arm.count(), arm.count(CR.POSTHOC)) == (0, 1)
