@@ -24,8 +24,10 @@ class (VM3ACConfig, MADDPGConfig or MAVENConfig) or of TrainConfig
 (``algo.``/``train.`` prefixes optional), repeatable and with several pairs
 per flag: ``--set hidden=16,16 batch_size=32 --set warmup_steps=50``; a
 field the algorithm does not have (``z_dim`` for MADDPG) is an error
-(D-141), and so is a field given both by ``--set`` and by its flag
-(``--env``, ``--algo``, ``--steps``, ``--seed``).  ``vm3ac train`` computes in
+(D-141), and so is a field given twice (``lr=0.1 algo.lr=0.2``, D-204) or
+both by ``--set`` and by its flag (``--env``, ``--algo``, ``--steps``,
+``--seed``); ``run.run_config_from_args`` resolves it all, as ``vm3ac sweep``
+does for each of its runs (D-203).  ``vm3ac train`` computes in
 float32 unless ``--set dtype=float64`` (D-175).
 Errors are one line on stderr: configuration, run-directory and file errors
 exit with status 2 before any work (D-184); a training run stopped by a

@@ -580,6 +580,7 @@ def run_sweep(
         f"sweep {spec}: {len(plans)} runs under {sweep.root}: "
         + ", ".join(f"{n} {a}" for a, n in counts.items()),
         file=stream,
+        flush=True,  # the plan is seen before the first run ends
     )
     for name, kept in sweep.duplicates:
         print(f"  {name}: the same configuration as {kept}, run once", file=stream)
