@@ -23,14 +23,17 @@ machine, kernel start-ups included (measured with ``pytest --durations``).
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.optimize import brentq
+from scipy.integrate import quad
+from scipy.optimize import brentq, minimize_scalar
 from scipy.special import expit
+from scipy.stats import binomtest, fisher_exact
 
 jupytext = pytest.importorskip("jupytext", reason="the tutorial extra is not installed")
 nbclient = pytest.importorskip("nbclient", reason="the tutorial extra is not installed")
@@ -269,6 +272,124 @@ def test_chapter_05_update_step_shapes_and_the_trace_it_reads(run):
     }
     for k, value in expected.items():
         np.testing.assert_allclose(t[k], value, rtol=1e-12, atol=1e-12, err_msg=k)
+
+
+# ------------------------------------------------------------------ chapter 6
+COORDINATION_RESULTS = ROOT / "experiments" / "results" / "coordination"
+
+
+def _coordination_runs() -> tuple[dict, list]:
+    """Every run under experiments/results/coordination read with json and csv alone.
+
+    ``(complete, incomplete)``: path (from the repository root) -> its config, whether
+    its final evaluation counts it coordinated by the primary outcome (at least 90% of
+    the episodes at a counted optimum, mean action under a shared latent) and by the
+    post-hoc reading (the modes' return over the closed-form optimum's: 1 in overgen,
+    sigma(10)^2 + sigma(-10)^2 in the coordination game), and its z = 0 mode; and the
+    paths whose evals.csv stops before total_steps.
+    """
+    complete, incomplete = {}, []
+    for config_path in sorted(COORDINATION_RESULTS.rglob("config.json")):
+        evals = config_path.parent / "evals.csv"
+        if not evals.is_file():
+            continue
+        config = json.loads(config_path.read_text())
+        with evals.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        path = str(config_path.parent.relative_to(ROOT))
+        if not rows or float(rows[-1]["step"]) != config["train"]["total_steps"]:
+            incomplete.append(path)
+            continue
+        final = rows[-1]
+        overgen = config["train"]["env"].startswith("overgen")
+        counted = ("0",) if overgen else ("0", "1")  # the narrow optimum / either side
+        share = sum(float(final[f"coord_shared_seed_mean_outcome_{k}"]) for k in counted)
+        optimum = 1.0 if overgen else expit(10.0) ** 2 + expit(-10.0) ** 2
+        complete[path] = {
+            "config": config,
+            "primary": share >= 0.9,
+            "posthoc": float(final["coord_shared_seed_mean_return"]) / optimum >= 0.9,
+            "joint": [float(final["coord_mean_a0_0"]), float(final["coord_mean_a1_0"])],
+        }
+    return complete, incomplete
+
+
+def _holm(p: list[float]) -> np.ndarray:
+    """Holm's step-down adjustment, by its definition: max_{j <= i} (m - j) p_(j), capped at 1."""
+    order = np.argsort(p, kind="stable")
+    adjusted = np.maximum.accumulate((len(p) - np.arange(len(p))) * np.asarray(p)[order])
+    out = np.empty(len(p))
+    out[order] = np.minimum(adjusted, 1.0)
+    return out
+
+
+def test_chapter_06_counts_match_the_committed_evals(run):
+    """Every complete run is in one arm; the counts, Wilson intervals and tests recounted."""
+    n = _only(run("06_deep_coordination"))
+    complete, incomplete = _coordination_runs()
+    assert complete, "no complete coordination run is committed"
+    assert n["n_runs"] == len(complete) and sorted(n["incomplete"]) == sorted(incomplete)
+    seen, counts = [], {}
+    for title, panel in n["panels"].items():
+        algos = []
+        for arm, entry in panel["arms"].items():
+            runs = [complete[p] for p in entry["paths"]]
+            seen += entry["paths"]
+            algos.append(runs[0]["config"]["algo"])
+            assert all(r["config"]["algo"] == algos[-1] for r in runs), (title, arm)
+            assert all(r["config"]["train"]["env"] == panel["env"] for r in runs)
+            assert np.isclose(algos[-1].get("beta", 0.1), panel["beta"])  # MADDPG: stage 1
+            assert panel["stage"] == (1 if np.isclose(panel["beta"], 0.1) else 2)
+            assert entry["seeds"] == sorted(r["config"]["train"]["seed"] for r in runs)
+            assert entry["joint"] == [r["joint"] for r in runs]
+            for name, key in (("primary", "primary"), ("post hoc", "posthoc")):
+                k = sum(r[key] for r in runs)
+                ci = binomtest(k, len(runs)).proportion_ci(method="wilson")
+                assert entry[name]["k"] == k and entry["n"] == len(runs), (title, arm, name)
+                np.testing.assert_allclose(entry[name]["wilson"], [ci.low, ci.high], atol=1e-12)
+                counts[title, arm, name] = (k, len(runs))
+        assert all(a != b for i, a in enumerate(algos) for b in algos[:i]), title
+    assert sorted(seen) == sorted(complete)  # every complete run exactly once
+    for name, family in n["tests"].items():
+        stages = {n["panels"][c["panel"]]["stage"] for c in family}
+        for stage in stages:
+            tests = [c for c in family if n["panels"][c["panel"]]["stage"] == stage]
+            p = []
+            for c in tests:
+                k_ref, n_ref = counts[c["panel"], "vm3ac", name]
+                k, m = counts[c["panel"], c["arm"], name]
+                p.append(fisher_exact([[k_ref, n_ref - k_ref], [k, m - k]])[1])
+            np.testing.assert_allclose([c["p"] for c in tests], p, rtol=1e-9)
+            np.testing.assert_allclose([c["p_holm"] for c in tests], _holm(p), rtol=1e-9)
+    for (title, arm, name), (k, m) in counts.items():  # the sentences quote these counts
+        if name == "primary":
+            label = arm.replace("entropy_estimator=", "").replace("n_latent_samples=", "L = ")
+            post = counts[title, arm, "post hoc"][0]
+            assert any(s.startswith(title) and f"{label} {k}/{m} ({post})" in s
+                       for s in n["sentences"]), (title, arm)  # fmt: skip
+    for title, panel in n["panels"].items():
+        if panel["env"].startswith("overgen"):
+            k = sum(counts[title, arm, "primary"][0] for arm in panel["arms"])
+            m = sum(counts[title, arm, "primary"][1] for arm in panel["arms"])
+            assert f"Of the {m} {panel['env']} seeds, {k} reach" in " ".join(n["sentences"])
+
+
+def test_chapter_06_landscape_numbers_match_closed_forms(run):
+    """The overgen trap (bumps averaged over a uniform partner, by quad) and r* of the game."""
+    trap = _only(run("06_deep_coordination"))["trap"]
+    (h_n, c_n, s_n), (h_w, c_w, s_w) = (1.0, 0.5, 0.15), (0.5, -0.5, 0.5)  # OvergenEnv
+    bump = lambda x, c, s: np.exp(-((x - c) ** 2) / (2 * s**2))  # noqa: E731
+    m_n, m_w = (0.5 * quad(bump, -1, 1, args=(c, s))[0] for c, s in ((c_n, s_n), (c_w, s_w)))
+    both = lambda x: h_w * bump(x, c_w, s_w) * m_w + h_n * bump(x, c_n, s_n) * m_n  # noqa: E731
+    best = minimize_scalar(
+        lambda x: -both(x), bounds=(0.0, 1.0), method="bounded", options={"xatol": 1e-10}
+    )
+    assert trap["wide_at_centre"] == pytest.approx(h_w * m_w, rel=1e-9)
+    assert -best.fun - 1e-4 <= trap["narrow_side_max"] <= -best.fun + 1e-12  # grid step 0.01
+    assert trap["coordination_optimum"] == pytest.approx(expit(10.0) ** 2 + expit(-10.0) ** 2)
+    quoted = {"wide_at_centre": 0.263, "narrow_side_max": 0.225}
+    assert {k: _rounded(trap[k], 3) for k in quoted} == quoted
+    assert _rounded(trap["coordination_optimum"], 5) == 0.99991
 
 
 # ------------------------------------------------------------ committed figures
