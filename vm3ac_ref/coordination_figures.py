@@ -12,20 +12,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
 
 from vm3ac_ref.coordination import wilson_interval
-from vm3ac_ref.coordination_report import Arm, panel_title
 from vm3ac_ref.envs.registry import coordination_spec
 from vm3ac_ref.plot import _pyplot as pyplot
 
 GRID = 201  # points per axis of the payoff landscape
 
 
-def draw_outcomes(panels: Mapping[tuple, Mapping[str, Arm]], path: Path) -> None:
+def draw_outcomes(panels: Mapping, path: Path, title: Callable[[tuple], str] = str) -> None:
     """``outcomes.png``: coordinated share per arm and panel, Wilson intervals."""
     plt = pyplot()
     keys = list(panels)
@@ -41,7 +40,7 @@ def draw_outcomes(panels: Mapping[tuple, Mapping[str, Arm]], path: Path) -> None
         ax.plot(x, sampled, "o", mfc="none", mec="tab:red", label="sampled, shared z")
         ax.set_xticks(x, [a.name.replace(" ", "\n") for a in arms], fontsize=7)
         ax.set_ylim(0, 1.05)
-        ax.set_title(panel_title(key), fontsize=9)
+        ax.set_title(title(key), fontsize=9)
         ax.set_ylabel("share of seeds coordinated")
     axes[0][0].legend(fontsize=7, loc="lower left")
     fig.tight_layout()
@@ -49,7 +48,9 @@ def draw_outcomes(panels: Mapping[tuple, Mapping[str, Arm]], path: Path) -> None
     plt.close(fig)
 
 
-def draw_landscape(key: tuple, arms: Mapping[str, Arm], path: Path) -> bool:
+def draw_landscape(
+    key: tuple, arms: Mapping, path: Path, title: Callable[[tuple], str] = str
+) -> bool:
     """The seeds' final joint actions over the payoff of a two-agent game; False if N != 2."""
     spec = coordination_spec(key[1])
     if spec is None or spec.n_agents != 2 or spec.act_dim != 1:
@@ -71,14 +72,14 @@ def draw_landscape(key: tuple, arms: Mapping[str, Arm], path: Path) -> bool:
         ax.set_aspect("equal")
         ax.set_xlabel("a^1")
     axes[0][0].set_ylabel("a^2")
-    fig.suptitle(panel_title(key) + " (mean action, z = 0)", fontsize=9)
+    fig.suptitle(title(key) + " (mean action, z = 0)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return True
 
 
-def draw_mi(panels: Mapping[tuple, Mapping[str, Arm]], path: Path) -> None:
+def draw_mi(panels: Mapping, path: Path, title: Callable[[tuple], str] = str) -> None:
     """``mi.png``: the sampled actions' MI under a shared latent over training, per arm."""
     plt = pyplot()
     keys = list(panels)
@@ -88,7 +89,7 @@ def draw_mi(panels: Mapping[tuple, Mapping[str, Arm]], path: Path) -> None:
             steps = arm.runs[0].steps
             mi = np.mean([r.mi for r in arm.runs], axis=0)  # (E,)
             ax.plot(steps, mi, label=arm.name)
-        ax.set_title(panel_title(key), fontsize=9)
+        ax.set_title(title(key), fontsize=9)
         ax.set_xlabel("environment step")
         ax.set_ylabel("I(a^i; a^j) (nats, Miller-Madow)")
     axes[0][0].legend(fontsize=6)
@@ -97,14 +98,18 @@ def draw_mi(panels: Mapping[tuple, Mapping[str, Arm]], path: Path) -> None:
     plt.close(fig)
 
 
-def draw_all(panels: Mapping[tuple, Mapping[str, Arm]], out: Path) -> list[Path]:
-    """Every figure of the module docstring into ``out``; the paths written."""
+def draw_all(panels: Mapping, out: Path, title: Callable[[tuple], str] = str) -> list[Path]:
+    """Every figure of the module docstring into ``out``; the paths written.
+
+    ``panels`` is ``coordination_report.group_arms``'s mapping (panel key -> arm
+    name -> Arm); ``title`` names a panel key (the report passes its ``panel_title``).
+    """
     out = Path(out)
     written = [out / "outcomes.png", out / "mi.png"]
-    draw_outcomes(panels, written[0])
-    draw_mi(panels, written[1])
+    draw_outcomes(panels, written[0], title)
+    draw_mi(panels, written[1], title)
     for key, arms in panels.items():
         path = out / f"landscape-{key[1]}-beta={key[2]:g}.png"
-        if draw_landscape(key, arms, path):
+        if draw_landscape(key, arms, path, title):
             written.append(path)
     return written
