@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import json
+
 import numpy as np
 
 from vm3ac_ref import golden
@@ -59,3 +62,17 @@ def check_shapes(manifest: dict, sizes: dict[str, int], widths: dict[str, tuple]
             else:
                 expected.append(sizes[tok])
         assert e["shape"] == expected, (e["name"], kind["dims"])
+
+
+@functools.cache
+def catalogue_trace(name: str, dtype: str) -> golden.Trace:
+    """Catalogue trace ``name`` in ``dtype``, exported once per test session (D-235)."""
+    from vm3ac_ref.golden import export as golden_export
+
+    return golden_export.export_catalogue(name, dtype)
+
+
+@functools.cache
+def catalogue_manifest(name: str, dtype: str) -> dict:
+    """The manifest of :func:`catalogue_trace` as its ``.json`` holds it (JSON types)."""
+    return json.loads(json.dumps(golden.manifest_of(catalogue_trace(name, dtype))))

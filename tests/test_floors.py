@@ -44,7 +44,7 @@ LEAVES = (
     "vm3ac_ref.coordination",  # the coordination metrics: numpy/scipy only (issue 22)
 )
 ALGORITHM_MODULES = ("vm3ac_ref.update", "vm3ac_ref.maddpg", "vm3ac_ref.maven")
-PORTER = {"vm3ac_ref.golden.format", "vm3ac_ref.golden.compare"}
+PORTER = {"vm3ac_ref.golden.format", "vm3ac_ref.golden.compare", "vm3ac_ref.golden.tolerance"}
 PORTER_MAY_IMPORT = PORTER | {"vm3ac_ref.io"}
 
 

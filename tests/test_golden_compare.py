@@ -15,7 +15,7 @@ import shutil
 import numpy as np
 import pytest
 
-from tests.golden_common import DIMS, copy_tensors, export
+from tests.golden_common import DIMS, SMALL, K, copy_tensors, export
 from vm3ac_ref import cli, golden
 
 
@@ -149,7 +149,7 @@ def test_cli_export_and_compare_exit_statuses(tmp_path, capsys):
     )
 
 
-# ------------------------------------------- float32 tolerances (D-189)
+# ------------------------------------------- float32 tolerances (D-189, D-230)
 OLD_FLOAT32 = {"float32": (1e-3, 1e-5)}  # the format-1.1 tolerance: about one Adam step
 
 
@@ -165,7 +165,7 @@ def test_polyak_before_adam_fails_in_float32_with_one_step(ref32):
     The candidate is the reference with ``after/target`` replaced by the
     Polyak average of the ``before`` tensors, computed in float32 as a port
     would; every other tensor is the reference's.  The old tolerance
-    (1e-3, 1e-5) let it pass; the target tolerance (16 U32, 4 U32) does not.
+    (1e-3, 1e-5) let it pass; the target bound at n = 1 does not (D-230).
     """
     path, trace, config = ref32
     tau = np.float32(config.algo.tau)
@@ -184,47 +184,137 @@ def test_polyak_before_adam_fails_in_float32_with_one_step(ref32):
     assert golden.compare_traces(path, cand, OLD_FLOAT32).exit_status == golden.EXIT_OK
 
 
-def test_log_shortcut_fails_in_float32(ref32):
-    """log pi with log(1 - a^2 + 1e-6), evaluated in float32 on the recorded u: named at log_pi.
-
-    The candidate's log pi is the reference's with the exact log-determinant
-    term ``2 (log 2 - u - softplus(-2u))`` swapped for the shortcut, both in
-    float32; the old tolerance let it pass.
-    """
-    path, trace, _ = ref32
-    u = trace.tensors["update/0/actor/u"]
+def _shortcut_candidate(trace, k=0):
+    """The reference with log pi of update k using log(1 - a^2 + 1e-6), both terms in float32."""
+    u = trace.tensors[f"update/{k}/actor/u"]
     a, f32 = np.tanh(u), np.float32
     exact = f32(2) * (np.log(f32(2)) - u - np.logaddexp(f32(0), f32(-2) * u))
     shortcut = np.log(f32(1) - a * a + f32(1e-6))
     assert exact.dtype == shortcut.dtype == np.float32
     cand = copy_tensors(trace)
-    log_pi = trace.tensors["update/0/actor/log_pi"]
-    cand["update/0/actor/log_pi"] = log_pi + (exact - shortcut).sum(-1)
-    cmp = golden.compare_traces(path, cand)
+    name = f"update/{k}/actor/log_pi"
+    cand[name] = trace.tensors[name] + (exact - shortcut).sum(-1)
+    return cand
+
+
+def test_log_shortcut_fails_in_float32_where_tanh_saturates(tmp_path, ref32):
+    """log(1 - a^2 + 1e-6) shifts log pi by sum_d 1e-6 / (1 - a_d^2): caught where |a| is large.
+
+    On the catalogue's wide-policy settings (log-std in [0, 1], D-235) it is
+    named at log pi; at the quick-start settings (std ~ e^-1.5, |a| small)
+    its shift is below the float32 log-pi tolerance and it passes: a
+    float32 blind spot the doc states (float64 catches it everywhere).
+    """
+    path, trace, _ = export(tmp_path, steps=1, dtype="float32",
+                            log_std_min="0", log_std_max="1")  # fmt: skip
+    cmp = golden.compare_traces(path, _shortcut_candidate(trace))
     assert cmp.exit_status == golden.EXIT_MISMATCH and cmp.first.name == "update/0/actor/log_pi"
-    assert golden.compare_traces(path, cand, OLD_FLOAT32).exit_status == golden.EXIT_OK
+    assert cmp.first.usage > 10
+    blind = golden.compare_traces(ref32[0], _shortcut_candidate(ref32[1]))
+    assert blind.exit_status == golden.EXIT_OK
 
 
-def test_float32_tolerances_follow_the_documented_rule():
-    """Targets (16 U32, 4 U32); Adam-moved tensors (1e-3, 1e-5); values 12 U32 A (k + 1)."""
-    u32 = golden.U32
-    assert golden.tolerance_for("after/target/v/W0", "float32") == (16 * u32, 4 * u32)
-    assert golden.tolerance_for("before/target/q/b1", "float32") == (16 * u32, 4 * u32)
-    adam_moved = ("grad/actor/policy/W0", "after/critic/q/W1", "before/adam_m/actor/policy/b0")
-    for kind in (
-        *adam_moved,
-        "latent_step/grad/latent/zpol/W0",
-        "latent_step/after/latent/zpol/W0",
-    ):
-        assert golden.tolerance_for(kind, "float32") == (1e-3, 1e-5), kind
-    rtol, atol = golden.tolerance_for("actor/log_pi", "float32", None, "update/2/actor/log_pi", 4)
-    assert (rtol, atol) == (16 * u32, 12 * u32 * 4 * 3)
-    assert golden.tolerance_for("reward", "float32", None, "env/7/reward", 2) == (
-        16 * u32,
-        24 * u32,
-    )
-    assert golden.tolerance_for("actor/log_pi", "float64", None, "update/2/x", 4) == (1e-9, 1e-12)
-    assert golden.tolerance_for("replay/indices", "int64") == (0.0, 0.0)
+def test_relative_tolerance_is_taken_on_the_reference():
+    """D-232: |c - r| <= atol + rtol |r| with r the reference's value, never the candidate's.
+
+    rtol = 1, atol = 0.  Reference 1, candidate 3: |c - r| = 2 > 1 = |r| fails
+    (on |c| = 3 it would pass).  Reference 3, candidate 1: 2 <= 3 passes (on
+    |c| = 1 it would fail).  A symmetric rule (max or min of both) fails one
+    of the two cases.
+    """
+    base = export_in_memory()
+    kind, name = "value/v", "update/0/value/v"
+    for r, c, status in ((1.0, 3.0, golden.EXIT_MISMATCH), (3.0, 1.0, golden.EXIT_OK)):
+        ref = golden.Trace({k: v.copy() for k, v in base.tensors.items()}, base.kinds,
+                           base.tensor_kinds, base.meta)  # fmt: skip
+        ref.tensors[name] = np.full_like(ref.tensors[name], r)
+        cand = {k: v.copy() for k, v in ref.tensors.items()}
+        cand[name] = np.full_like(cand[name], c)
+        cmp = golden.compare_traces(ref, cand, {kind: (1.0, 0.0)})
+        assert cmp.exit_status == status, (r, c)
+        check = next(x for x in cmp.checks if x.name == name)
+        assert check.usage == pytest.approx(abs(c - r) / abs(r))
+        assert check.rel_err == pytest.approx(abs(c - r) / abs(r))
+
+
+def export_in_memory(**over):
+    """A small float64 VM3-AC update trace, in memory."""
+    from vm3ac_ref.algorithms import resolve_config
+
+    config = resolve_config("cn3", "vm3ac", SMALL | over)
+    return golden.export_update_trace(config, DIMS, K)
+
+
+def test_an_in_memory_reference_compares_as_its_files(ref):
+    """compare_traces(Trace, ...) equals compare_traces(path, ...) check for check."""
+    path, trace, _ = ref
+    cand = copy_tensors(trace)
+    cand["update/1/loss/q"] = cand["update/1/loss/q"] * (1 + 1e-6)
+    on_disk, in_memory = golden.compare_traces(path, cand), golden.compare_traces(trace, cand)
+    assert on_disk.checks == in_memory.checks and on_disk.structure == in_memory.structure
+
+
+# ------------------------------------------------------ --tol (D-233)
+def test_tol_precedence_kind_globs_in_order_then_dtype_then_defaults(ref):
+    """The first kind glob that matches wins (in the order given), then a dtype's, then defaults."""
+    path, trace, _ = ref
+    name, r = "update/0/value/v", trace.tensors["update/0/value/v"]
+    cand = copy_tensors(trace)
+    cand[name] = r * (1 + 1e-6)  # beyond 1e-9, within 1e-5
+    loose, exact = (1e-5, 0.0), (0.0, 0.0)
+    cases = [
+        ({"value/*": loose, "value/v": exact}, golden.EXIT_OK),  # first glob wins
+        ({"value/v": exact, "value/*": loose}, golden.EXIT_MISMATCH),
+        ({"float64": loose, "value/v": exact}, golden.EXIT_MISMATCH),  # a kind glob beats a dtype
+        ({"float64": loose}, golden.EXIT_OK),
+        ({"int64": loose}, golden.EXIT_MISMATCH),  # a dtype name, not a kind glob: no float kind
+    ]
+    for overrides, status in cases:
+        assert golden.compare_traces(path, cand, overrides).exit_status == status, overrides
+    assert golden.tolerance_for("value/v", "float64", {"value/*": loose, "value/v": exact}) == loose
+    assert golden.tolerance_source("value/v", "float64", {"int64": loose}) == "float64 all"
+
+
+def test_the_report_prints_the_tolerances_actually_used(ref):
+    """With --tol: its patterns in precedence order, each row's rtol/atol/source; no 'default'."""
+    path, trace, _ = ref
+    cand = copy_tensors(trace)
+    cand["update/0/loss/v"] = cand["update/0/loss/v"] + 1.0
+    overrides = {"after/*": (1e-8, 1e-11), "float64": (2e-9, 3e-12)}
+    report = golden.format_report(golden.compare_traces(path, cand, overrides))
+    lines = report.splitlines()
+    assert not any("default tolerances" in line for line in lines)
+    assert "    after/*=1e-08,1e-11  (" in report and "    float64=2e-09,3e-12  (" in report
+    n_after = sum("/after/" in n and v.dtype != np.int64 for n, v in trace.tensors.items())
+    assert f"after/*=1e-08,1e-11  ({n_after} tensors)" in report  # adam_t (int64) stays exact
+    row = next(line for line in lines if line.startswith("update/<k>/after/critic/q/W0 "))
+    assert row.endswith("--tol after/*") and " 1e-08 " in row and " 1e-11 " in row
+    row = next(line for line in lines if line.startswith("update/<k>/after/adam_t/actor "))
+    assert row.endswith("exact")
+    row = next(line for line in lines if line.startswith("update/<k>/loss/v "))
+    assert row.endswith("--tol float64") and " 2e-09 " in row and " 3e-12 " in row
+    plain = golden.format_report(golden.compare_traces(path, cand)).splitlines()
+    assert any(line.startswith("  defaults (") for line in plain)
+    row = next(line for line in plain if line.startswith("update/<k>/loss/v "))
+    assert row.endswith("float64 all") and " 1e-09 " in row and " 1e-12 " in row
+
+
+def test_report_rows_carry_the_full_name_pattern_and_errors_end_with_error(tmp_path):
+    """Train-mode rows are env/<t>/<kind>, update rows update/<k>/<kind>; exit 2 ends 'ERROR:'."""
+    from vm3ac_ref.algorithms import resolve_config
+
+    config = resolve_config("cn3", "vm3ac", SMALL | {"warmup_steps": 10, "buffer_size": 50})
+    trace, _ = golden.export_training_trace(config, 12)
+    cand = copy_tensors(trace)
+    del cand["env/3/reward"]
+    report = golden.format_report(golden.compare_traces(trace, cand))
+    lines = report.splitlines()
+    assert any(line.startswith("env/<t>/action ") for line in lines)
+    assert any(line.startswith("env/<t>/reward ") for line in lines)
+    assert any(line.startswith("update/<k>/replay/indices ") for line in lines)
+    assert not any(line.startswith(("action ", "reward ", "x ")) for line in lines)
+    assert "STRUCTURE ERROR: missing tensor env/3/reward (expected float64 (3,))" in report
+    assert lines[-1].startswith("ERROR: ") and "1 structural errors" in lines[-1]
 
 
 # --------------------------------------------- candidate manifests (D-190)
@@ -269,6 +359,40 @@ def test_a_candidate_manifest_of_another_configuration_is_an_error(tmp_path, ref
     cmp = golden.compare_traces(ref[0], cand)
     assert any("tensor entry 3 differs" in msg for msg in cmp.structure), cmp.structure
     assert any("which the manifest does not list" in msg for msg in cmp.structure)
+
+
+def test_the_kinds_rule_of_a_candidate_manifest_with_select(tmp_path, ref):
+    """D-234: the kinds of the compared tensors, as the reference's; more of the reference's are
+    allowed (a port writing the whole manifest), a kind the reference lacks or describes
+    otherwise is not."""
+    path, trace, _ = ref
+    select = ["update/1/*"]
+    used = {trace.tensor_kinds[n][0] for n in trace.tensors if n.startswith("update/1/")}
+
+    def status(edit):
+        cand = _write_candidate(ref, tmp_path)
+        _edit_manifest(cand, edit)
+        return golden.compare_traces(path, cand, select=select)
+
+    assert status(lambda m: None).exit_status == golden.EXIT_OK  # the whole manifest
+
+    def minimal(m):
+        m["kinds"] = {k: v for k, v in m["kinds"].items() if k in used}
+        m["tensors"] = [e for e in m["tensors"] if e["name"].startswith("update/1/")]
+
+    assert status(minimal).exit_status == golden.EXIT_OK
+    with pytest.raises(ValueError, match=r"tensors\[\d+\]\.kind: expected a kind listed"):
+        status(lambda m: m["kinds"].pop("loss/q"))  # its entries name it: a malformed manifest
+    cases = {
+        "lists kind 'no/such', which the reference lacks": lambda m: m["kinds"].update(
+            {"no/such": {"dims": [], "meaning": "-", "equation": "-"}}
+        ),
+        "field kinds.loss/q.meaning differs": lambda m: m["kinds"]["loss/q"].update(meaning="x"),
+    }
+    for needle, edit in cases.items():
+        cmp = status(edit)
+        assert cmp.exit_status == golden.EXIT_STRUCTURE
+        assert any(needle in msg for msg in cmp.structure), (needle, cmp.structure)
 
 
 # ------------------------------------------------ nothing compared, malformed

@@ -111,6 +111,7 @@ def test_compare_imports_nothing_of_the_algorithms():
     loaded = set(ast.literal_eval(done.stdout))  # a printed list of module names
     allowed = {"vm3ac_ref", "vm3ac_ref.io", "vm3ac_ref.golden", "vm3ac_ref.golden.format"}
     allowed |= {"vm3ac_ref.golden.compare", "vm3ac_ref.golden.catalogue"}
+    allowed |= {"vm3ac_ref.golden.tolerance"}
     assert loaded == allowed
 
 

@@ -115,8 +115,14 @@ def test_missing_stop_gradient_fails_at_the_first_actor_gradient(ref):
     assert all(c.ok for c in step0 if c.kind.startswith("grad/critic/"))
 
 
-def test_log_shortcut_fails_at_log_pi(ref):
-    """log(1 - a^2 + 1e-6): heads, u and actions match; log pi is the first to differ (D-189)."""
+def test_log_shortcut_fails_at_log_pi(ref, tmp_path):
+    """log(1 - a^2 + 1e-6): heads, u and actions match; log pi is the first to differ (D-189).
+
+    In float32 the shortcut is caught only where some |a| is near 1 (D-231): there the
+    reference's policies are widened (log-std in [0, 1]) as the catalogue's vm3ac-saturated.
+    """
+    if golden.read_manifest(ref)["config"]["algo"]["dtype"] == "float32":
+        ref = _reference(tmp_path / "wide", dtype="float32", log_std_min=0.0, log_std_max=1.0)
     cmp = _compare(ref, ["log-shortcut"])
     assert cmp.first.name == "update/0/actor/log_pi"
     step0 = {c.kind: c for c in cmp.checks if c.step == 0}

@@ -2,8 +2,9 @@
 
 The package, by module:
 
-* :mod:`~vm3ac_ref.golden.format`: files, manifest, layout, tolerances
-  (numpy only);
+* :mod:`~vm3ac_ref.golden.format`: files, manifest, layout (numpy only);
+* :mod:`~vm3ac_ref.golden.tolerance`: the tolerance classes and their
+  bounds (standard library only);
 * :mod:`~vm3ac_ref.golden.compare`: compare a candidate with the reference
   and report (numpy only: a porter's ``compare`` imports nothing of the
   algorithms);
@@ -39,22 +40,31 @@ from vm3ac_ref.golden.format import (
     EXIT_STRUCTURE,
     FORMAT_NAME,
     FORMAT_VERSION,
-    TOLERANCES,
-    U32,
     Trace,
     manifest_of,
     npz_bytes,
     read_arrays,
     read_manifest,
+    target_averages,
     tensor_sha256,
-    tolerance_for,
     trace_paths,
     write_trace,
+)
+from vm3ac_ref.golden.tolerance import (
+    TOLERANCES,
+    U32,
+    Scales,
+    polyak_gain,
+    target_tolerance,
+    tolerance_for,
+    tolerance_source,
 )
 
 _LAZY = {
     "export_update_trace": "export",
     "export_training_trace": "export",
+    "export_catalogue": "export",
+    "CATALOGUE": "catalogue",
     "synthetic_batch": "export",
     "synthetic_latent": "export",
     "BATCH_STREAM": "export",
@@ -76,6 +86,7 @@ __all__ = [
     "TOLERANCES",
     "U32",
     "Comparison",
+    "Scales",
     "TensorCheck",
     "Trace",
     "check_tensor",
@@ -88,8 +99,12 @@ __all__ = [
     "read_arrays",
     "read_manifest",
     "summary_rows",
+    "polyak_gain",
+    "target_averages",
+    "target_tolerance",
     "tensor_sha256",
     "tolerance_for",
+    "tolerance_source",
     "trace_paths",
     "write_trace",
     *_LAZY,

@@ -270,3 +270,76 @@ MAVEN = Family(
     noise_fields=("eps",),  # D-125: z is data (batch/latent); z, z_extra are empty
 )
 FAMILIES: dict[str, Family] = {f.name: f for f in (VM3AC, MADDPG, MAVEN)}
+
+
+# ----------------------------------------------------- the trace catalogue
+@dataclass(frozen=True)
+class CatalogueTrace:
+    """A named export of the conformance catalogue (D-235): what a port is checked against.
+
+    ``vm3ac golden export --out STEM --dtype float64|float32`` followed by
+    :meth:`argv` writes it (each in both dtypes; seed 0).  ``purpose`` says
+    what the trace is for: the catches it makes reliable and the settings
+    that make them so (docs/golden-format.md Sec. 8, "What compare catches").
+    """
+
+    name: str
+    algo: str
+    mode: str  # "update" (steps = K) or "train" (steps = environment steps)
+    steps: int
+    sets: tuple[tuple[str, str], ...]
+    purpose: str
+    env: str = "cn3"
+
+    def argv(self) -> list[str]:
+        """The arguments of ``vm3ac golden export`` after ``--out`` and ``--dtype``."""
+        count = ["--steps", str(self.steps)] if self.mode == "update" else [
+            "--env-steps", str(self.steps)]  # fmt: skip
+        sets = ["--set", *(f"{k}={v}" for k, v in self.sets)] if self.sets else []
+        return ["--env", self.env, "--algo", self.algo, "--mode", self.mode, *count, *sets]
+
+
+_SMALL = {"hidden": "16,16", "batch_size": "8"}
+_ONE_LAYER = {"hidden": "16", "batch_size": "8"}  # long traces: fewer tensors per update
+_MADDPG = {"policy_reg": "0.3"}  # D-114's penalty exercised (0 by default: a blind spot)
+_MAVEN = {"latent_policy": "learned", "mi_weight": "0.7", "n_categories": "3"}
+_LOOP = {"warmup_steps": "12"}
+
+
+def _entry(name: str, algo: str, mode: str, steps: int, sets: dict, purpose: str):
+    return CatalogueTrace(name, algo, mode, steps, tuple(sets.items()), purpose)
+
+
+CATALOGUE: dict[str, CatalogueTrace] = {
+    t.name: t
+    for t in (
+        _entry("vm3ac", "vm3ac", "update", 3, _SMALL,
+               "the quick start: every VM3-AC kind; V_bar differs from V from update 1 on"),
+        _entry("vm3ac-nce", "vm3ac", "update", 3,
+               _SMALL | {"entropy_estimator": "nce", "n_latent_samples": "3", "actor_q": "min",
+                         "mi_coef": "bound"},
+               "the options: nce log pi over L = 3 latents, min critic, bound coefficient"),
+        _entry("i-sac", "i-sac", "update", 3, _SMALL, "decentralized critics [o^i, a^i]"),
+        _entry("vm3ac-z0", "vm3ac-z0", "update", 3, _SMALL, "the latent ablation, dim(z) = 0"),
+        _entry("vm3ac-saturated", "vm3ac", "update", 2,
+               _SMALL | {"log_std_min": "0", "log_std_max": "1"},
+               "wide policies (std >= 1): tanh saturates, so the 1e-6 log-det shortcut fails "
+               "in float32 with margin"),
+        _entry("vm3ac-train", "vm3ac", "train", 300, _SMALL | {"warmup_steps": "50"},
+               "VM3-AC's longest: 251 updates of the real loop, the target's Polyak "
+               "roundings accumulating over more than 1 / tau updates"),
+        _entry("vm3ac-train-episode", "vm3ac", "train", 110,
+               _ONE_LAYER | {"warmup_steps": "40", "target_update": "per_episode"},
+               "per-episode target: two episode ends between recorded updates"),
+        _entry("maddpg", "maddpg", "update", 300, _ONE_LAYER | _MADDPG,
+               "the longest: MADDPG over 300 updates; policy_reg > 0; targets differ from "
+               "the online nets from update 1 on"),
+        _entry("maddpg-train-episode", "maddpg", "train", 60,
+               _SMALL | _MADDPG | _LOOP | {"target_update": "per_episode"},
+               "MADDPG's loop: exploration noise, per-episode targets"),
+        _entry("maven", "maven", "update", 3, _SMALL | _MAVEN,
+               "every MAVEN kind, with the learned latent policy's buffer"),
+        _entry("maven-train", "maven", "train", 60, _SMALL | _MAVEN | _LOOP,
+               "MAVEN's loop: episode latents and the REINFORCE step at an episode end"),
+    )
+}  # fmt: skip

@@ -12,8 +12,10 @@ tensor beyond tolerance.  Comparing nothing is an error.
 from __future__ import annotations
 
 import fnmatch
+import json
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -21,13 +23,23 @@ from vm3ac_ref.golden.format import (
     EXIT_MISMATCH,
     EXIT_OK,
     EXIT_STRUCTURE,
-    SCALED_DTYPES,
-    TOLERANCES,
+    Trace,
+    check_manifest,
+    manifest_of,
     read_arrays,
     read_manifest,
+    target_averages,
     tensor_sha256,
-    tolerance_for,
     trace_paths,
+)
+from vm3ac_ref.golden.tolerance import (
+    TOLERANCES,
+    Scales,
+    resolve,
+    rule_text,
+    scaled,
+    step_index,
+    tolerance_source,
 )
 
 # Manifest fields a candidate may write differently: who wrote it and how.
@@ -69,13 +81,19 @@ class TensorCheck:
 
 @dataclass
 class Comparison:
-    """Structural errors (missing, extra, shape, dtype, manifest), per-tensor checks, in order."""
+    """Structural errors (missing, extra, shape, dtype, manifest), per-tensor checks, in order.
+
+    ``overrides`` are the ``--tol`` patterns as given (D-233), ``tau`` the
+    reference's Polyak rate (the float32 target bound reads it, D-230).
+    """
 
     reference: str
     candidate: str
     n_agents: int
     structure: list[str]
     checks: list[TensorCheck]
+    overrides: dict[str, tuple[float, float]] = field(default_factory=dict)
+    tau: float | None = None
 
     @property
     def first(self) -> TensorCheck | None:
@@ -90,16 +108,39 @@ class Comparison:
         return EXIT_OK if self.first is None else EXIT_MISMATCH
 
 
+_DTYPE_NAMES: dict[np.dtype, str] = {}
+
+
+def dtype_name(a: np.ndarray) -> str:
+    """``str(a.dtype)``, cached (it is slow, and compare asks it for every tensor)."""
+    name = _DTYPE_NAMES.get(a.dtype)
+    if name is None:
+        name = _DTYPE_NAMES[a.dtype] = str(a.dtype)
+    return name
+
+
 def _errors(r: np.ndarray, c: np.ndarray, rtol: float, atol: float):
-    """Elementwise ``|c - r|``, ``|c - r| / |r|`` and ``|c - r| / (atol + rtol |r|)``, float64."""
+    """Elementwise ``|c - r|``, ``|c - r| / |r|`` and ``|c - r| / (atol + rtol |r|)``, float64.
+
+    The tolerance is taken on the reference's magnitude ``|r|`` (D-232).  An
+    element equal to the reference (NaN where it is NaN included) has no
+    error; NaN or inf where the reference differs is an infinite error.
+    """
     r64, c64 = r.astype(np.float64), c.astype(np.float64)
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         err = np.abs(c64 - r64)
-        same = (r64 == c64) | (np.isnan(r64) & np.isnan(c64))
-        err = np.where(same, 0.0, np.where(np.isnan(err), np.inf, err))
-        tol = atol + rtol * np.abs(r64)
-        usage = np.where(err == 0.0, 0.0, np.where(tol > 0, err / tol, np.inf))
-        rel = np.where(err == 0.0, 0.0, err / np.abs(r64))
+        finite = bool(np.isfinite(err).all())
+        if not finite:  # the rare path: non-finite values on either side
+            same = (r64 == c64) | (np.isnan(r64) & np.isnan(c64))
+            err = np.where(same, 0.0, np.where(np.isnan(err), np.inf, err))
+        mag = np.abs(r64)
+        tol = atol + rtol * mag
+        if atol > 0 and finite:
+            usage = err / tol
+        else:  # exact (tol 0) or non-finite: an error beyond a zero or infinite tolerance fails
+            usage = np.where(err == 0.0, 0.0, np.where(tol > 0, err / tol, np.inf))
+            usage = np.where(np.isnan(usage), np.inf, usage)
+        rel = np.where(err == 0.0, 0.0, err / mag)
     return err, rel, usage
 
 
@@ -109,15 +150,17 @@ def check_tensor(
     """Compare one candidate tensor with the reference (same shape and dtype)."""
     rtol, atol = tol
     err, rel, usage = _errors(r, c, rtol, atol)
-    bad = usage > 1.0
-    worst = np.unravel_index(int(np.argmax(usage)), r.shape) if r.size else ()
-    worst = tuple(int(i) for i in worst)
-    pick = (lambda a: float(a[worst])) if r.size else (lambda a: 0.0)
-    return TensorCheck(
-        name, kind, step, tuple(dims), tuple(r.shape), str(r.dtype), rtol, atol,
-        int(bad.sum()), worst, pick(r), pick(c), pick(err), pick(rel),
-        float(err.max(initial=0.0)), float(rel.max(initial=0.0)), float(usage.max(initial=0.0)),
-    )  # fmt: skip
+    if r.size:
+        flat = int(np.argmax(usage))
+        worst = tuple(int(i) for i in np.unravel_index(flat, r.shape))
+        n_bad = int(np.count_nonzero(usage > 1.0)) if usage.flat[flat] > 1.0 else 0
+        at = (float(r.flat[flat]), float(c.flat[flat]), float(err.flat[flat]))
+        picked = (*at, float(rel.flat[flat]), float(err.max()), float(rel.max()))
+        picked += (float(usage.flat[flat]),)
+    else:
+        worst, n_bad, picked = (), 0, (0.0,) * 7
+    return TensorCheck(name, kind, step, tuple(dims), tuple(r.shape), dtype_name(r), rtol, atol,
+                       n_bad, worst, *picked)  # fmt: skip
 
 
 def _in(name: str, select) -> bool:
@@ -143,7 +186,7 @@ def _structure(entries: list[dict], cand: Mapping[str, np.ndarray], select) -> l
             continue
         if list(c.shape) != list(e["shape"]):
             msgs.append(f"wrong shape for {e['name']}: expected {_describe(e)}, got {c.shape}")
-        elif str(c.dtype) != e["dtype"]:
+        elif dtype_name(c) != e["dtype"]:
             msgs.append(f"wrong dtype for {e['name']}: expected {e['dtype']}, got {c.dtype}")
     return msgs
 
@@ -170,21 +213,37 @@ def _at(doc, path: str):
     return doc
 
 
-def check_candidate_manifest(ref_man: dict, cand_man: dict, cand, select, where: str) -> list[str]:
-    """Structural errors of a candidate manifest (D-190): it must be the reference's.
+def _kind_errors(ref_kinds: dict, cand_kinds: dict, used: list[str], where: str) -> list[str]:
+    """The kinds rule of a candidate manifest (D-234).
 
-    Every field but ``PROVENANCE`` and ``tensors`` equals the reference's;
-    its tensor entries (within ``select``) list the reference's names, kinds,
-    steps, shapes and dtypes in the reference's order, and each ``sha256`` is
-    that of the candidate's own tensor (a stale or copied manifest fails).
+    It describes every kind of the compared tensors (``used``) exactly as the
+    reference does; it may list other kinds of the reference (as the
+    reference does: a port may write the whole manifest and compare with
+    ``--select``), never a kind the reference lacks.
     """
-    skip = (*PROVENANCE, "tensors")
+    msgs = [f"{where}: kinds lacks {k!r}, a kind of the compared tensors"
+            for k in used if k not in cand_kinds]  # fmt: skip
+    msgs += [f"{where}: lists kind {k!r}, which the reference lacks"
+             for k in cand_kinds if k not in ref_kinds]  # fmt: skip
+    for k in [k for k in cand_kinds if k in ref_kinds]:
+        diff = _first_difference(ref_kinds[k], cand_kinds[k], f"kinds.{k}")
+        if diff is not None:
+            msgs.append(f"{where}: field {diff} differs from the reference's")
+    return msgs
+
+
+def check_candidate_manifest(ref_man: dict, cand_man: dict, cand, select, where: str) -> list[str]:
+    """Structural errors of a candidate manifest (D-190, D-234): it must be the reference's.
+
+    Every field but ``PROVENANCE``, ``kinds`` and ``tensors`` equals the
+    reference's; ``kinds`` follows :func:`_kind_errors`; its tensor entries
+    (within ``select``) list the reference's names, kinds, steps, shapes and
+    dtypes in the reference's order, and each ``sha256`` is that of the
+    candidate's own tensor (a stale or copied manifest fails).
+    """
+    skip = (*PROVENANCE, "kinds", "tensors")
     ref_rest = {k: v for k, v in ref_man.items() if k not in skip}
     cand_rest = {k: v for k, v in cand_man.items() if k not in skip}
-    if select:  # only the kinds of the selected tensors must be described
-        used = {e["kind"] for e in ref_man["tensors"] if _in(e["name"], select)}
-        for rest in (ref_rest, cand_rest):
-            rest["kinds"] = {k: v for k, v in rest["kinds"].items() if k in used}
     msgs = []
     diff = _first_difference(ref_rest, cand_rest, "")
     if diff is not None:
@@ -192,6 +251,8 @@ def check_candidate_manifest(ref_man: dict, cand_man: dict, cand, select, where:
             f"{where}: field {diff} differs from the reference's "
             f"(reference {_at(ref_rest, diff)!r}, candidate {_at(cand_rest, diff)!r})"
         )
+    used = list(dict.fromkeys(e["kind"] for e in ref_man["tensors"] if _in(e["name"], select)))
+    msgs += _kind_errors(ref_man["kinds"], cand_man["kinds"], used, where)
     fields = ("name", "kind", "step", "shape", "dtype")
     ref_entries = [{f: e[f] for f in fields} for e in ref_man["tensors"] if _in(e["name"], select)]
     cand_sel = [e for e in cand_man["tensors"] if _in(e["name"], select)]
@@ -215,18 +276,25 @@ def check_candidate_manifest(ref_man: dict, cand_man: dict, cand, select, where:
     return msgs
 
 
-def _read_reference(reference) -> tuple[dict, dict[str, np.ndarray]]:
-    """Manifest and tensors of the reference, each tensor checked against its SHA-256."""
+def _read_reference(reference) -> tuple[dict, dict[str, np.ndarray], str]:
+    """Manifest, tensors and label of the reference, each tensor checked against its SHA-256.
+
+    ``reference`` is a trace path or an in-memory :class:`Trace` (its
+    manifest is built as :func:`write_trace` would write it, then checked).
+    """
+    if isinstance(reference, Trace):
+        man = json.loads(json.dumps(manifest_of(reference)))
+        return check_manifest(man, Path("<in-memory reference>")), reference.tensors, "<trace>"
     man, ref = read_manifest(reference), read_arrays(reference)
     for e in man["tensors"]:
         a = ref.get(e["name"])
-        same = a is not None and list(a.shape) == e["shape"] and str(a.dtype) == e["dtype"]
+        same = a is not None and list(a.shape) == e["shape"] and dtype_name(a) == e["dtype"]
         if not same or tensor_sha256(a) != e["sha256"]:
             raise ValueError(
                 f"reference {trace_paths(reference)[0]}: tensor {e['name']} is missing or "
                 "differs from its manifest's shape, dtype or checksum (corrupt or edited reference)"
             )
-    return man, ref
+    return man, ref, str(trace_paths(reference)[0])
 
 
 def _read_candidate(candidate):
@@ -238,18 +306,33 @@ def _read_candidate(candidate):
     return read_arrays(candidate), str(npz), man
 
 
+def _tolerances(man: dict, ref: Mapping[str, np.ndarray], entries, overrides):
+    """``(rtol, atol)`` of each entry (D-134, D-230, D-233): overrides, then the stated bounds."""
+    scales, averages, rules = Scales.of(man), target_averages(man, ref), {}
+    out = []
+    for e in entries:
+        key = (e["kind"], e["dtype"])
+        if key not in rules:
+            rules[key] = resolve(e["kind"], e["dtype"], overrides)[1]
+        head, k = step_index(e["name"])
+        n_polyak = averages.get(k) if averages is not None and head == "update" else None
+        out.append(scaled(rules[key], e["name"], scales, n_polyak))
+    return out
+
+
 def compare_traces(reference, candidate, overrides=None, select=None) -> Comparison:
     """Compare a candidate trace with the reference, tensor by tensor in order (D-133, D-134).
 
-    ``reference``: a trace path (manifest and ``.npz``, checksums verified).
-    ``candidate``: a trace path (its ``.npz`` is required; its manifest is
-    optional and, if present, checked against the reference's, D-190) or a
-    mapping name -> array.  ``overrides``: pattern -> ``(rtol, atol)``, the
-    pattern a dtype name or a kind glob.  ``select``: name globs restricting
-    the comparison (e.g. ``["update/*"]``).  Nothing to compare (an empty
-    manifest, a glob matching nothing) is a structural error.
+    ``reference``: a trace path (manifest and ``.npz``, checksums verified)
+    or an in-memory :class:`Trace`.  ``candidate``: a trace path (its
+    ``.npz`` is required; its manifest is optional and, if present, checked
+    against the reference's, D-190) or a mapping name -> array.
+    ``overrides``: pattern -> ``(rtol, atol)``, the pattern a dtype name or
+    a kind glob (precedence: :func:`tolerance_for`).  ``select``: name globs
+    restricting the comparison (e.g. ``["update/*"]``).  Nothing to compare
+    (an empty manifest, a glob matching nothing) is a structural error.
     """
-    man, ref = _read_reference(reference)
+    man, ref, ref_name = _read_reference(reference)
     cand, cand_name, cand_man = _read_candidate(candidate)
     entries = [e for e in man["tensors"] if _in(e["name"], select)]
     structure = []
@@ -262,16 +345,15 @@ def compare_traces(reference, candidate, overrides=None, select=None) -> Compari
         where = f"candidate manifest {trace_paths(candidate)[1]}"
         structure += check_candidate_manifest(man, cand_man, cand, select, where)
     structure += _structure(entries, cand, select)
-    checks, act_dim = [], int(man["dims"].get("act_dim", 1))
-    for e in entries:
+    checks = []
+    for e, tol in zip(entries, _tolerances(man, ref, entries, overrides), strict=True):
         c = cand.get(e["name"])
-        if c is None or list(c.shape) != list(e["shape"]) or str(c.dtype) != e["dtype"]:
+        if c is None or list(c.shape) != list(e["shape"]) or dtype_name(c) != e["dtype"]:
             continue
-        tol = tolerance_for(e["kind"], e["dtype"], overrides, e["name"], act_dim)
         dims = man["kinds"][e["kind"]]["dims"]
         checks.append(check_tensor(e["name"], e["kind"], e["step"], dims, ref[e["name"]], c, tol))
-    n_agents = int(man["dims"]["n_agents"])
-    return Comparison(str(trace_paths(reference)[0]), cand_name, n_agents, structure, checks)
+    n_agents, tau = int(man["dims"]["n_agents"]), float(man["config"]["algo"]["tau"])
+    return Comparison(ref_name, cand_name, n_agents, structure, checks, dict(overrides or {}), tau)
 
 
 # ================================================================= report
@@ -321,40 +403,82 @@ def _first_report(first: TensorCheck, n_agents: int) -> list[str]:
     ]
 
 
-def summary_rows(checks: list[TensorCheck]) -> list[dict]:
-    """One row per kind, in order: tensors, failures, max errors, tolerance used, first bad step."""
+def row_label(name: str, kind: str) -> str:
+    """The summary row of a tensor: its kind with the name's prefix, ``env/<t>/action``."""
+    head, _ = step_index(name)
+    return f"{head}/<{'k' if head == 'update' else 't'}>/{kind}" if head else kind
+
+
+def summary_rows(checks: list[TensorCheck], overrides=None) -> list[dict]:
+    """One row per tensor pattern (``update/<k>/<kind>``, ``env/<t>/<kind>``), in order.
+
+    Tensors, failures, max errors, the largest fraction of the tolerance
+    used, the first failing step, and the tolerance applied: the largest
+    rtol and atol over the row's tensors (they grow with k where a class
+    scales) and where it comes from (:func:`tolerance_source`).
+    """
     rows: dict[str, dict] = {}
     for c in checks:
-        r = rows.get(c.kind)
+        label = row_label(c.name, c.kind)
+        r = rows.get(label)
         if r is None:
-            r = rows[c.kind] = {"kind": c.kind, "tensors": 0, "failed": 0, "max_abs": 0.0}
-            r |= {"max_rel": 0.0, "usage": 0.0, "first_step": None}
+            r = rows[label] = {"kind": label, "tensors": 0, "failed": 0, "max_abs": 0.0}
+            r |= {"max_rel": 0.0, "usage": 0.0, "first_step": None, "rtol": 0.0, "atol": 0.0}
+            r["source"] = tolerance_source(c.kind, c.dtype, overrides)
         r["tensors"] += 1
         r["failed"] += int(not c.ok)
         r["max_abs"], r["max_rel"] = max(r["max_abs"], c.max_abs), max(r["max_rel"], c.max_rel)
         r["usage"] = max(r["usage"], c.usage)
+        r["rtol"], r["atol"] = max(r["rtol"], c.rtol), max(r["atol"], c.atol)
         if not c.ok and r["first_step"] is None:
             r["first_step"] = c.step
     return list(rows.values())
 
 
-def tolerance_lines() -> list[str]:
-    """The default tolerances, one line per dtype (first matching kind glob wins)."""
-    lines = ["default tolerances (|c - r| <= atol + rtol |r|; first matching kind glob):"]
-    for dtype, table in TOLERANCES.items():
-        parts = []
-        for pattern, (rtol, atol) in table:
-            scale = " x A (k + 1)" if pattern == "*" and dtype in SCALED_DTYPES else ""
-            parts.append(f"{pattern} ({rtol:.2g}, {atol:.2g}{scale})")
-        lines.append(f"  {dtype}: " + ", ".join(parts))
+def tolerance_lines(cmp: Comparison) -> list[str]:
+    """The tolerances this comparison used (D-233): ``--tol`` first, then the default rules.
+
+    Overrides are listed in their order of precedence with the number of
+    tensors each applied to; the default classes of the compared dtypes
+    follow (for the kinds no override matches).  The table's ``rtol``,
+    ``atol`` and ``from`` columns give what each row used.
+    """
+    lines = ["tolerances: |c - r| <= atol + rtol |r|, r the reference's value (the table's "
+             "rtol, atol, from columns: what each row used)"]  # fmt: skip
+    sources = [tolerance_source(c.kind, c.dtype, cmp.overrides) for c in cmp.checks]
+    if cmp.overrides:
+        lines.append("  --tol, in precedence order (kind globs as given, the first match "
+                     "wins; then a dtype's; applied as given, unscaled):")  # fmt: skip
+        for pattern, (rtol, atol) in cmp.overrides.items():
+            used = sources.count(f"--tol {pattern}")
+            lines.append(f"    {pattern}={rtol:g},{atol:g}  ({used} tensors)")
+    dtypes = list(dict.fromkeys(c.dtype for c in cmp.checks))
+    defaults = [d for d in dtypes if d in TOLERANCES]
+    if defaults:
+        what = "defaults for the kinds no --tol matches" if cmp.overrides else "defaults"
+        lines.append(f"  {what} (D-134, D-230; per dtype the first matching class; k the "
+                     f"update, n = k + 1 updates, tau = {cmp.tau:g}):")  # fmt: skip
+        for d in defaults:
+            for cls in TOLERANCES[d]:
+                used = sources.count(f"{d} {cls.name}")
+                lines.append(f"    {d} {cls.name} ({used} tensors): {rule_text(cls)}")
+    if "int64" in dtypes:
+        lines.append(f"    int64 exact ({sources.count('exact')} tensors): equal")
     return lines
 
 
-SUMMARY_HEADER = "tensors failed  max abs err  max rel err  tol used  first bad"
+SUMMARY_HEADER = (
+    "tensors failed  max abs err  max rel err  tol used  first bad      rtol      atol  from"
+)
 
 
 def format_report(cmp: Comparison, verbose: bool = False) -> str:
-    """The report of ``vm3ac golden compare``: one line on PASS, details on failure or verbose."""
+    """The report of ``vm3ac golden compare``: one line on PASS, details on failure or verbose.
+
+    The last line is the verdict: ``PASS`` (exit 0), ``FAIL`` (exit 1: some
+    value beyond tolerance) or ``ERROR`` (exit 2: a structural error, each
+    listed above it as ``STRUCTURE ERROR: ...``).
+    """
     n_bad = sum(not c.ok for c in cmp.checks)
     status = cmp.exit_status
     verdict = {EXIT_OK: "PASS", EXIT_MISMATCH: "FAIL", EXIT_STRUCTURE: "ERROR"}[status]
@@ -363,18 +487,19 @@ def format_report(cmp: Comparison, verbose: bool = False) -> str:
             f"{len(cmp.structure)} structural errors")  # fmt: skip
     if status == EXIT_OK and not verbose:
         return f"{last} (at most {usage:.2g} of a tolerance used; --verbose for the table)"
-    lines = [f"reference: {cmp.reference}", f"candidate: {cmp.candidate}", *tolerance_lines()]
+    lines = [f"reference: {cmp.reference}", f"candidate: {cmp.candidate}", *tolerance_lines(cmp)]
     lines += [f"STRUCTURE ERROR: {msg}" for msg in cmp.structure]
     if cmp.first is not None:
         lines += _first_report(cmp.first, cmp.n_agents)
-    rows = summary_rows(cmp.checks)
-    width = max([len(r["kind"]) for r in rows] + [4])
-    lines.append(f"{'kind':<{width}}  {SUMMARY_HEADER}")
+    rows = summary_rows(cmp.checks, cmp.overrides)
+    width = max([len(r["kind"]) for r in rows] + [6])
+    lines.append(f"{'tensor':<{width}}  {SUMMARY_HEADER}")
     for r in rows:
         bad = "-" if r["first_step"] is None else str(r["first_step"])
         lines.append(
             f"{r['kind']:<{width}}  {r['tensors']:>7} {r['failed']:>6}  {r['max_abs']:>11.3e}"
-            f"  {r['max_rel']:>11.3e}  {r['usage']:>8.2g}  {bad:>9}"
+            f"  {r['max_rel']:>11.3e}  {r['usage']:>8.2g}  {bad:>9}  {r['rtol']:>8.2g}"
+            f"  {r['atol']:>8.2g}  {r['source']}"
         )
     return "\n".join([*lines, last])
 

@@ -21,9 +21,10 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 import vm3ac_ref
-from vm3ac_ref.algorithms import ALGOS, RunConfig, algorithm_for
+from vm3ac_ref.algorithms import ALGOS, RunConfig, algorithm_for, resolve_config
 from vm3ac_ref.batch import Batch, Dims, n_latents
 from vm3ac_ref.golden import record
+from vm3ac_ref.golden.catalogue import CATALOGUE
 from vm3ac_ref.golden.format import FORMAT_NAME, INT_DTYPE, Trace, layout_of
 from vm3ac_ref.observe import TrainObserver
 from vm3ac_ref.optim import AdamConfig
@@ -230,3 +231,34 @@ def export_training_trace(config: RunConfig, env_steps: int, env_factory=None, c
         )
     trace.meta |= {"env_steps": int(env_steps), "steps": run.state.n_updates}
     return trace, run
+
+
+# ============================================================ the catalogue
+def catalogue_command(name: str, dtype: str) -> str:
+    """The canonical command of catalogue trace ``name``, as ``vm3ac golden export`` records it."""
+    t = CATALOGUE[name]
+    count = f"--steps {t.steps}" if t.mode == "update" else f"--env-steps {t.steps}"
+    sets = " --set " + " ".join(f"{k}={v}" for k, v in t.sets) if t.sets else ""
+    return (f"vm3ac golden export --env {t.env} --algo {t.algo} --seed 0 --mode {t.mode} "
+            f"{count} --dtype {dtype}{sets}")  # fmt: skip
+
+
+def export_catalogue(name: str, dtype: str) -> Trace:
+    """Catalogue trace ``name`` in ``dtype`` (D-235): the trace ``vm3ac golden export --dtype
+    DTYPE`` with its arguments writes, byte for byte (the same configuration and command).
+    """
+    from vm3ac_ref import run as run_mod
+
+    if name not in CATALOGUE:
+        raise ValueError(f"golden catalogue: no trace {name!r}; expected one of {list(CATALOGUE)}")
+    if dtype not in ("float64", "float32"):
+        raise ValueError(f"golden catalogue: dtype {dtype!r}; expected float64 or float32")
+    t, command = CATALOGUE[name], catalogue_command(name, dtype)
+    config = resolve_config(t.env, t.algo, dict(t.sets) | {"seed": 0, "dtype": dtype})
+    if t.mode == "train":
+        return export_training_trace(config, t.steps, command=command)[0]
+    run_mod.check_env_name(config.train.env)
+    env = run_mod.default_env_factory(config)
+    dims = run_mod.env_dims(env)
+    env.close()
+    return export_update_trace(config, dims, t.steps, command)

@@ -13,7 +13,6 @@ equation, per tensor its name, kind, step, shape, dtype and SHA-256, D-130).
 
 from __future__ import annotations
 
-import fnmatch
 import hashlib
 import io
 import json
@@ -36,39 +35,7 @@ FORMAT_NAME = "vm3ac-golden"
 FORMAT_VERSION = "1.2"
 EXIT_OK, EXIT_MISMATCH, EXIT_STRUCTURE = 0, 1, 2
 INT_DTYPE = np.dtype(np.int64)
-
-# D-134, D-189: default tolerances, |c - r| <= atol + rtol |r| elementwise, per
-# dtype an ordered list of (kind glob, (rtol, atol)); the first matching glob
-# wins.  U32 = 2^-24 is float32's unit roundoff (half an ulp of 1).
-U32 = 2.0**-24
-ADAM_AMPLIFIED = (1e-3, 1e-5)
-TOLERANCES: dict[str, tuple[tuple[str, tuple[float, float]], ...]] = {
-    # Two correct float64 implementations differ by summation order and libm
-    # rounding only: at most 0.3% of this is used (D-134).
-    "float64": (("*", (1e-9, 1e-12)),),
-    "float32": (
-        # Targets move by tau times an Adam step: a Polyak average rounds three
-        # times (~3 U32 |r|) and damps the online parameters' error by tau.
-        ("*before/target/*", (16 * U32, 4 * U32)),
-        ("*after/target/*", (16 * U32, 4 * U32)),
-        # Gradients, Adam moments and the parameters Adam moves: a rounding
-        # difference of a gradient near Adam's eps changes the step
-        # lr g / (|g| + eps) by up to 2 lr, so one element may differ by a whole
-        # Adam step, and a later gradient by what that moves (ReLU kinks).
-        ("grad/*", ADAM_AMPLIFIED),
-        ("*/grad/*", ADAM_AMPLIFIED),
-        ("*before/*", ADAM_AMPLIFIED),
-        ("*after/*", ADAM_AMPLIFIED),
-        # Every other value (policy heads, log pi, Q, V, targets, losses): one
-        # forward pass of O(1) values; log pi, the least exact, sums A terms
-        # each carrying the log-std head's rounding: atol is 12 U32 per action
-        # dimension (times A = dims.act_dim) and times k + 1 for update k (step k
-        # starts from parameters carrying k chained steps of Adam's amplification).
-        ("*", (16 * U32, 12 * U32)),
-    ),
-}
-SCALED_DTYPES = ("float32",)  # the "*" entry's atol is scaled by A (k + 1) there
-EXACT = (0.0, 0.0)  # integers (counters, indices, latents) compare exactly
+TARGET_UPDATES = ("per_step", "per_episode")  # config.algo.target_update (D-96)
 
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
@@ -199,7 +166,8 @@ def check_manifest(man, js: Path) -> dict:
     """``man`` if it is a well-formed manifest of this format's major version (D-130).
 
     Checked: the top-level object, ``format``, ``format_version``, ``dims``
-    (``n_agents``), ``kinds`` (each with a ``dims`` list) and every tensor
+    (``n_agents``, ``act_dim``), ``config.algo`` (``tau``, ``target_update``:
+    the target tolerance reads them, D-230), ``kinds`` (each with a ``dims`` list) and every tensor
     entry (``name``, ``kind`` among ``kinds``, ``step``, ``shape``,
     ``dtype``, ``sha256``), names unique.  Each failure is a one-line
     ValueError naming the file and the field.
@@ -214,6 +182,17 @@ def check_manifest(man, js: Path) -> dict:
     dims = man.get("dims")
     n_agents = dims.get("n_agents") if isinstance(dims, dict) else None
     _expect(_is_int(n_agents) and n_agents > 0, js, "dims.n_agents", "an int >= 1", n_agents)
+    act_dim = dims.get("act_dim")
+    _expect(_is_int(act_dim) and act_dim > 0, js, "dims.act_dim", "an int >= 1", act_dim)
+    config = man.get("config")
+    algo = config.get("algo") if isinstance(config, dict) else None
+    algo = algo if isinstance(algo, dict) else {}
+    tau = algo.get("tau")
+    ok = isinstance(tau, (int, float)) and not isinstance(tau, bool) and 0 < tau <= 1
+    _expect(ok, js, "config.algo.tau", "a number in (0, 1]", tau)
+    update = algo.get("target_update")
+    _expect(update in TARGET_UPDATES, js, "config.algo.target_update",
+            " or ".join(map(repr, TARGET_UPDATES)), update)  # fmt: skip
     kinds = man.get("kinds")
     _expect(isinstance(kinds, dict), js, "kinds", "an object", type(kinds).__name__)
     for kind, doc in kinds.items():
@@ -263,32 +242,26 @@ def read_manifest(path) -> dict:
     return check_manifest(man, js)
 
 
-def tolerance_for(
-    kind: str,
-    dtype: str,
-    overrides: Mapping[str, tuple[float, float]] | None = None,
-    name: str = "",
-    act_dim: int = 1,
-) -> tuple[float, float]:
-    """``(rtol, atol)`` of a tensor: a kind glob of ``overrides``, its dtype's, or the default.
+def target_averages(man: dict, arrays: Mapping[str, np.ndarray]) -> dict[int, int] | None:
+    """Per update k, how many Polyak averages its ``before/target`` went through (D-230).
 
-    Overrides are kind globs or dtype names (a kind glob wins) and apply as
-    given.  The default is the first kind glob of ``TOLERANCES[dtype]``
-    matching ``kind``; for float32 values (the ``"*"`` entry) its atol is
-    multiplied by ``act_dim`` and, for a tensor ``update/<k>/...`` named
-    ``name``, by ``k + 1`` (D-189).  Integers compare exactly.
+    None for ``target_update = "per_step"``: update k averages once, so
+    ``after/target`` of update k has been through k + 1 (the default of
+    :func:`~vm3ac_ref.golden.tolerance.tolerance_for`).  For
+    ``"per_episode"`` no update averages; in train mode the target averages
+    at each episode end t (terminated or truncated) once a gradient step has
+    run, between the updates with ``replay/env_step <= t + 1`` and the next
+    (Sec. 4, "Episode ends"); update mode has none.
     """
-    overrides = overrides or {}
-    for pattern, tol in overrides.items():
-        if pattern not in TOLERANCES and fnmatch.fnmatchcase(kind, pattern):
-            return tol
-    if dtype in overrides:
-        return overrides[dtype]
-    for pattern, (rtol, atol) in TOLERANCES.get(dtype, ()):
-        if fnmatch.fnmatchcase(kind, pattern):
-            if pattern == "*" and dtype in SCALED_DTYPES:
-                head, _, rest = name.partition("/")
-                k = int(rest.split("/")[0]) if head == "update" else 0
-                atol *= max(int(act_dim), 1) * (k + 1)
-            return rtol, atol
-    return EXACT
+    if man["config"]["algo"]["target_update"] == "per_step":
+        return None
+    steps = sorted({e["step"] for e in man["tensors"] if e["name"].startswith("update/")})
+    if man.get("mode") != "train" or not steps:
+        return {k: 0 for k in steps}
+    env_step = np.array([int(arrays[f"update/{k}/replay/env_step"]) for k in steps])  # (K,)
+    ts = sorted({e["step"] for e in man["tensors"] if e["name"].startswith("env/")})
+    ends = np.array([t for t in ts if float(arrays[f"env/{t}/terminated"]) == 1.0
+                     or int(arrays[f"env/{t}/truncated"]) == 1], dtype=np.int64)  # fmt: skip
+    ends = ends[ends + 1 >= env_step[0]]  # an end before the first update moves nothing
+    before = np.searchsorted(ends + 1, env_step, side="left")  # ends with t + 1 < env_step(k)
+    return {k: int(n) for k, n in zip(steps, before, strict=True)}
