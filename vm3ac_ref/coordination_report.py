@@ -365,7 +365,7 @@ def write_report(roots: Sequence, out_dir, figures: bool = True) -> str:
     if figures:
         from vm3ac_ref.coordination_figures import draw_all
 
-        draw_all(panels, out, panel_title)
+        draw_all(panels, out, panel_title, POSTHOC)
     return text
 
 
