@@ -18,19 +18,7 @@ from __future__ import annotations
 import math
 
 import torch
-from port_common import BasePort, mlp, pick
-
-
-def log1m_tanh_sq(u: torch.Tensor, shortcut: bool) -> torch.Tensor:
-    """``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``; or the inexact shortcut.
-
-    softplus as ``logaddexp(0, x)``: ``torch.nn.functional.softplus`` returns x
-    itself above its ``threshold = 20``, dropping ``log1p(exp(-x))`` (1.4e-9
-    at x = 20.4, i.e. |u| > 10), which float64 compare catches.
-    """
-    if shortcut:
-        return torch.log(1.0 - torch.tanh(u) ** 2 + 1e-6)
-    return 2.0 * (math.log(2.0) - u - torch.logaddexp(torch.zeros_like(u), -2.0 * u))
+from port_common import BasePort, log1m_tanh_sq, mlp, pick
 
 
 def joint(x: torch.Tensor, actions, *extra) -> torch.Tensor:

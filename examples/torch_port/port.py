@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from port_common import (
     POLYAK_FORMS,
     BasePort,
+    log1m_tanh_sq,
     mlp,
     pick,
     read_reference,
@@ -56,18 +57,6 @@ BUGS = ("missing-stop-grad", "log-shortcut", "polyak-before-adam", "online-targe
 
 
 # ---------------------------------------------------------------- networks
-def log1m_tanh_sq(u: torch.Tensor, shortcut: bool) -> torch.Tensor:
-    """``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``; or the inexact shortcut.
-
-    softplus as ``logaddexp(0, x)``: ``torch.nn.functional.softplus`` returns x
-    itself above its ``threshold = 20``, dropping ``log1p(exp(-x))`` (1.4e-9
-    at x = 20.4, i.e. |u| > 10), which float64 compare catches.
-    """
-    if shortcut:
-        return torch.log(1.0 - torch.tanh(u) ** 2 + 1e-6)
-    return 2.0 * (math.log(2.0) - u - torch.logaddexp(torch.zeros_like(u), -2.0 * u))
-
-
 def gauss_log_q(target: torch.Tensor, mean: torch.Tensor, sigma: float) -> torch.Tensor:
     """``log N(target; mean, sigma^2 I)``, full density, summed over the last axis."""
     d = target.shape[-1]

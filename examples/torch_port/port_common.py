@@ -19,6 +19,7 @@ and accumulate over ~1 / tau updates, which the target tolerance bounds.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -261,3 +262,15 @@ def run_steps(port: BasePort) -> dict[str, np.ndarray]:
     for prefix in port.prefixes:
         trace |= port.step(prefix)
     return trace
+
+
+def log1m_tanh_sq(u: torch.Tensor, shortcut: bool) -> torch.Tensor:
+    """``log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))``; or the inexact shortcut.
+
+    softplus as ``logaddexp(0, x)``: ``torch.nn.functional.softplus`` returns x
+    itself above its ``threshold = 20``, dropping ``log1p(exp(-x))`` (1.4e-9
+    at x = 20.4, i.e. |u| > 10), which float64 compare catches.
+    """
+    if shortcut:
+        return torch.log(1.0 - torch.tanh(u) ** 2 + 1e-6)
+    return 2.0 * (math.log(2.0) - u - torch.logaddexp(torch.zeros_like(u), -2.0 * u))
