@@ -268,12 +268,17 @@ def finished(tmp_path_factory):
         ("appF-20k", 15, 0),
         ("smoke", 4, 0),
         ("coordination", 320, 0),
+        ("pp3-100k", 20, 0),
+        ("fig3-1m", 300, 0),
+        ("fig4-1m", 100, 0),
+        ("appF-1m", 80, 0),
     ],
 )
 def test_the_experiment_specs_expand_to_their_grids(name, n_runs, n_duplicates):
     s = sweep_spec.load_spec(EXPERIMENTS / f"{name}.toml")
     assert len(s.runs) == n_runs and len(s.duplicates) == n_duplicates
-    assert s.root == EXPERIMENTS / "results" / name
+    shared = {"fig3-1m": "paper-1m", "fig4-1m": "paper-1m", "appF-1m": "paper-1m"}
+    assert s.root == EXPERIMENTS / "results" / shared.get(name, name)
     assert len({r.name for r in s.runs}) == n_runs
 
 
