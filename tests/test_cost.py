@@ -111,3 +111,21 @@ def test_eval_overhead_scales_the_measured_share():
     # every 2,000 steps: 2.5 times as many evaluations
     assert cost.eval_overhead("cn3", "vm3ac", "float32", 10, 2000) == pytest.approx(1.0075)
     assert math.isnan(cost.eval_overhead("pp2", "maddpg", "float32", 50, 5000))
+
+
+def test_coordination_rates_are_the_medians_of_the_committed_coordination_runs():
+    # rate of a run: total_steps over the wall time of its last evaluation (D-282)
+    rates: dict[tuple, list[float]] = {}
+    for path in sorted((ROOT / "experiments/results/coordination").glob("*/*/s*/config.json")):
+        config = json.loads(path.read_text())
+        with open(path.parent / "evals.csv", newline="") as f:
+            wall = {int(float(r["step"])): float(r["wall_time"]) for r in csv.DictReader(f)}
+        total = config["train"]["total_steps"]
+        key = (config["train"]["env"], config["algo"]["algo"], config["algo"]["dtype"])
+        rates.setdefault(key, []).append(total / wall[total])
+    assert len(rates) == len(cost.RUNS_COORDINATION)
+    for key, values in rates.items():
+        assert cost.RUNS_COORDINATION[key] == pytest.approx(statistics.median(values), abs=0.05)
+    est = cost.estimate_core_hours([("coordination-n2", "vm3ac", "float32", 2000)])
+    assert est.core_hours == pytest.approx(2000 / cost.RUNS_COORDINATION[est.known[0][:3]] / 3600)
+    assert est.known[0][4].source == "runs-coordination"

@@ -16,7 +16,7 @@ from vm3ac_ref.sweep_spec import load_spec
 BODY = """root = "runs"
 total_steps = {steps}
 seeds = 2
-envs = ["cn3", "coordination-n2"]
+envs = ["cn3", "coordination-n3"]
 algos = ["vm3ac"]
 [set]
 eval_every = {every}
@@ -45,8 +45,8 @@ def test_dry_run_prints_the_core_hours_of_the_runs_left(tmp_path, every, episode
     hours = 2 * round(steps * overhead) / rate / 3600  # two seeds of cn3
     line = next(x for x in text.splitlines() if "cost of what is left" in x)
     assert f"{hours:.1f} core-hours for 2 run(s)" in line
-    # the coordination game has no measured rate: listed, never guessed
-    assert "unknown (no measured rate) for 2 run(s): coordination-n2/vm3ac/float32 x2" in line
+    # the three-agent coordination game has no measured rate: listed, never guessed
+    assert "unknown (no measured rate) for 2 run(s): coordination-n3/vm3ac/float32 x2" in line
     plans = [sweep.plan_run(r) for r in load_spec(spec).runs]
     assert sweep.remaining_cost(plans).core_hours == pytest.approx(hours, rel=1e-12)
 

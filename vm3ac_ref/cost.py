@@ -25,9 +25,14 @@ float32 unless the key says float64):
   episodes every 2,000 steps included), the median over the runs of the
   paper's configuration (all seeds, every beta and ``mi_coef``), 2026-12-18.
 
+- ``runs-coordination``: the committed runs of the coordination games
+  (``experiments/results/coordination/``, 2,000 steps each, two at a time):
+  ``total_steps`` over the wall time at the last evaluation, the median over
+  every configuration of the algorithm, 2026-12-22.
+
 The estimate uses the condition ``loaded`` (every core busy, as on a
 cluster running one run per core): ``benchmark-loaded`` where it exists,
-else ``runs-20k``.  ``idle`` uses ``benchmark-idle`` only.
+else ``runs-20k``, else ``runs-coordination``.  ``idle`` uses ``benchmark-idle`` only.
 """
 
 from __future__ import annotations
@@ -40,8 +45,12 @@ SOURCES = {
     "benchmark-loaded": "benchmarks/train.py, other core busy (docs/results.md), 2026-12-18",
     "benchmark-idle": "benchmarks/train.py, idle machine (docs/results.md), 2026-12-18",
     "runs-20k": "wall clock of the committed 20k runs (experiments/results/), 2026-12-18",
+    "runs-coordination": "wall clock of the committed coordination runs, 2026-12-22",
 }
-CONDITIONS = {"loaded": ("benchmark-loaded", "runs-20k"), "idle": ("benchmark-idle",)}
+CONDITIONS = {
+    "loaded": ("benchmark-loaded", "runs-20k", "runs-coordination"),
+    "idle": ("benchmark-idle",),
+}
 DTYPES = ("float32", "float64")
 
 # (env, algo, dtype) -> environment steps per second, per source (module docstring).
@@ -104,6 +113,20 @@ RUNS_20K = {
 }
 TABLES = {"benchmark-loaded": BENCHMARK_LOADED, "benchmark-idle": BENCHMARK_IDLE}
 TABLES["runs-20k"] = RUNS_20K
+# The committed coordination runs (experiments/results/coordination/, 2,000 steps each, two
+# at a time on the shared 2-core machine): total_steps over the wall time at the last
+# evaluation (warm-up and the evaluations included), the median per (env, algo, dtype)
+# over every configuration of the algorithm (beta, entropy_estimator), 2026-12-22.
+RUNS_COORDINATION = {
+    ("coordination-n2", "ma-sac", "float32"): 186.8,
+    ("coordination-n2", "maddpg", "float32"): 269.0,
+    ("coordination-n2", "vm3ac", "float32"): 141.7,
+    ("coordination-n2", "vm3ac-z0", "float32"): 203.4,
+    ("overgen-n2", "ma-sac", "float32"): 117.5,
+    ("overgen-n2", "maddpg", "float32"): 336.3,
+    ("overgen-n2", "vm3ac", "float32"): 101.7,
+}
+TABLES["runs-coordination"] = RUNS_COORDINATION
 # Share of a training step spent in evaluation at the benchmark's 10 episodes every 5,000
 # steps (docs/results.md, the loaded table's "eval" column), for eval_overhead.
 EVAL_SHARE = {
