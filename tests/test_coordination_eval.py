@@ -76,18 +76,15 @@ def test_last_row_equals_a_recomputation_from_the_checkpoint(trained):
     env = make_array_env("coordination-n2")
     spec = coordination_spec("coordination-n2")
     seeds = evaluation_seeds(config.train.seed, config.train.eval_seed, saved.dims.n_agents)
+    params = saved.state.params
+
+    def execute(episodes, mode, action):
+        """The checkpoint's policy executed again from the run's evaluation seeds."""
+        args = (env, params["actor"], config.algo, saved.dims, seeds, episodes, mode, action)
+        return evaluate_policy(*args, params=params)
+
     for mode, action in COORDINATION_EXECUTIONS:
-        res = evaluate_policy(
-            env,
-            saved.state.params["actor"],
-            config.algo,
-            saved.dims,
-            seeds,
-            EPISODES,
-            mode,
-            action,
-            params=saved.state.params,
-        )
+        res = execute(EPISODES, mode, action)
         a = res.final_actions[:, :, 0]  # (M, N)
         at = [np.all(np.abs(a - spec.optima[k, :, 0]) <= spec.tolerance[k], axis=1) for k in (0, 1)]
         p = f"coord_{mode}_{action}"
@@ -97,17 +94,7 @@ def test_last_row_equals_a_recomputation_from_the_checkpoint(trained):
         expected = plug_in_mi(sides[:, 0], sides[:, 1])
         assert rows[-1, col[f"{p}_mi_plugin"]] == pytest.approx(expected, abs=1e-12)
         assert rows[-1, col[f"{p}_return"]] == pytest.approx(res.mean, abs=1e-12)
-    det = evaluate_policy(
-        env,
-        saved.state.params["actor"],
-        config.algo,
-        saved.dims,
-        seeds,
-        1,
-        "zero",
-        "mean",
-        params=saved.state.params,
-    )
+    det = execute(1, "zero", "mean")
     joint = [rows[-1, col[f"coord_mean_a{i}_0"]] for i in (0, 1)]
     assert joint == pytest.approx(det.final_actions[0, :, 0].tolist(), abs=0)
 

@@ -30,7 +30,7 @@ import csv
 import io
 import json
 import sys
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -40,6 +40,7 @@ from vm3ac_ref import stats
 from vm3ac_ref.coordination import fisher_exact_test, wilson_interval
 from vm3ac_ref.envs.registry import coordination_spec
 from vm3ac_ref.io import atomic_write_bytes, read_csv
+from vm3ac_ref.report import find_runs  # run dirs, folders of them, sweep files
 
 #: A run is coordinated when at least this share of its final episodes is at a coordinated
 #: optimum (docs/coordination.md section 4, D-281).
@@ -148,17 +149,6 @@ def read_run(run_dir: Path) -> RunOutcome:
         mi=rows[:, col["coord_shared_seed_sample_mi_miller_madow"]],
         joint=final[joint_cols],
     )
-
-
-def find_runs(roots: Iterable) -> list[Path]:
-    """Every directory under ``roots`` holding a ``config.json`` and an ``evals.csv``."""
-    found = []
-    for root in roots:
-        root = Path(root)
-        if not root.is_dir():
-            raise ValueError(f"{root}: not a directory")
-        found += sorted(p.parent for p in root.rglob(CONFIG) if (p.parent / EVALS).is_file())
-    return found
 
 
 def stage_of(run: RunOutcome) -> int:
